@@ -1,0 +1,1 @@
+"""adasac_jax: functional SAC, improved SAC, PPO and Q-learning on MJX navigation."""

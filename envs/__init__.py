@@ -1,0 +1,45 @@
+"""Named MJX navigation scenes (Playground style): `make(name)`, `default_config(name)`."""
+
+from __future__ import annotations
+
+from envs.config import RewardConfig, RobotConfig, SceneConfig
+from envs.nav_env import NavEnv, State
+from envs.wrappers import AutoReset
+
+_SCENES = {
+    "static": SceneConfig(name="static", num_pillars=6, num_movers=0),
+    "dynamic": SceneConfig(name="dynamic", num_pillars=6, num_movers=3),
+    "dense": SceneConfig(name="dense", num_pillars=12, num_movers=6),
+    # An empty arena: the quickest scene to learn, used by fast tests and smoke runs.
+    "empty": SceneConfig(name="empty", num_pillars=0, num_movers=0),
+}
+
+
+def scene_names() -> tuple[str, ...]:
+    return tuple(_SCENES)
+
+
+def default_config(name: str = "dynamic") -> SceneConfig:
+    """The configuration of a registered scene; raises ValueError for an unknown name."""
+    if name not in _SCENES:
+        raise ValueError(f"unknown scene {name!r}; choose one of {', '.join(_SCENES)}")
+    return _SCENES[name]
+
+
+def make(name: str = "dynamic", config: SceneConfig | None = None, **overrides) -> NavEnv:
+    """Builds the env of scene `name` (or of `config`), with field `overrides` applied."""
+    cfg = config if config is not None else default_config(name)
+    return NavEnv(cfg.replace(**overrides) if overrides else cfg)
+
+
+__all__ = [
+    "AutoReset",
+    "NavEnv",
+    "RewardConfig",
+    "RobotConfig",
+    "SceneConfig",
+    "State",
+    "default_config",
+    "make",
+    "scene_names",
+]

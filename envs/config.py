@@ -1,0 +1,210 @@
+"""Configuration of the navigation scenes: robot, arena, obstacles, lidar, reward.
+
+Everything that sets a shape or a count (beams, obstacles, substeps) is read once when the
+env is built, so changing it means a new env (and a new compile). The values are plain Python
+numbers baked into the jitted step.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from typing import Literal
+
+Weighting = Literal["fixed", "adaptive"]
+
+
+@dataclasses.dataclass(frozen=True)
+class RobotConfig:
+    """A TurtleBot3-Burger-scale differential-drive base (datasheet numbers)."""
+
+    wheel_radius: float = 0.033
+    """Wheel radius in metres (must match envs/assets/diffdrive_arena.xml)."""
+    track: float = 0.16
+    """Distance between the two wheels in metres (must match the MJCF)."""
+    max_linear_speed: float = 0.22
+    """Linear speed commanded by action[0] = 1, in m/s."""
+    max_angular_speed: float = 2.84
+    """Yaw rate commanded by action[1] = 1, in rad/s."""
+    collision_radius: float = 0.09
+    """Radius of the chassis collision sphere in metres; also the clearance offset of d_obs."""
+
+
+@dataclasses.dataclass(frozen=True)
+class RewardConfig:
+    """Reward terms of paper section 3.1 and their weighting.
+
+    total = w1 * dis_scale * r_dis + w2 * r_obs + w3 * smo_scale * r_smo
+            + goal_bonus * success - collision_penalty * collision
+    with r_dis = d_pre - d_cur, r_obs = -obstacle_penalty if d_obs < d_safe else
+    obstacle_lambda * d_obs, r_smo = -|a_t - a_{t-1}|^2. See docs/reward.md.
+    """
+
+    weighting: Weighting = "fixed"
+    """'fixed' uses (w1, w2, w3) below; 'adaptive' moves them with obstacle density and goal proximity."""
+    w1: float = 0.5
+    """Fixed weight of the distance term."""
+    w2: float = 0.3
+    """Fixed weight of the obstacle term."""
+    w3: float = 0.2
+    """Fixed weight of the smoothness term."""
+    w1_range: tuple[float, float] = (0.4, 0.55)
+    """Adaptive w1 goes from the first value (goal far) to the second (at the goal)."""
+    w2_range: tuple[float, float] = (0.2, 0.35)
+    """Adaptive w2 goes from the first value (no obstacle near) to the second (all beams blocked)."""
+    density_radius: float = 1.0
+    """A beam shorter than this (metres) counts toward the local obstacle density."""
+    proximity_radius: float = 1.5
+    """Goal proximity is 1 - d_goal / proximity_radius, clipped to [0, 1]."""
+    d_safe: float = 0.5
+    """Safe clearance d_safe in metres (paper Table 1: 0.5 m)."""
+    obstacle_penalty: float = 1.0
+    """R_collide of r_obs: the per-step penalty inside the safe distance."""
+    obstacle_lambda: float = 0.1
+    """lambda of r_obs: reward per metre of clearance outside the safe distance."""
+    dis_scale: float = 1.0 / (0.22 * 0.1)
+    """Scale of r_dis so that full speed straight at the goal gives about +1 per step."""
+    smo_scale: float = 0.25
+    """Scale of r_smo so that a full reversal of one action component costs about -1."""
+    goal_bonus: float = 10.0
+    """Reward on reaching the goal."""
+    collision_penalty: float = 10.0
+    """Penalty on a collision (subtracted)."""
+
+
+@dataclasses.dataclass(frozen=True)
+class SceneConfig:
+    """One navigation scene. `default_config(name)` in envs/__init__.py gives the named ones."""
+
+    name: str = "dynamic"
+    arena_half_size: float = 2.0
+    """The arena is the square [-h, h]^2 in metres, walled on four sides."""
+    num_pillars: int = 6
+    """Static obstacles (vertical capsules), redrawn at every reset."""
+    pillar_radius: float = 0.12
+    num_movers: int = 3
+    """Moving obstacles (mocap capsules at constant velocity, bouncing off the walls)."""
+    mover_radius: float = 0.15
+    mover_speed: tuple[float, float] = (0.05, 0.15)
+    """Speed range of the movers in m/s, drawn per mover at reset."""
+    min_goal_distance: float = 1.5
+    """Start and goal are at least this far apart (metres)."""
+    goal_radius: float = 0.2
+    """Success when the robot centre is within this distance of the goal."""
+    start_clearance: float = 0.3
+    """Free space around start and goal (surface to surface, metres) that obstacles keep."""
+    mover_start_clearance: float = 1.0
+    """Movers start at least this far (surface to surface) from the robot."""
+    num_lidar_beams: int = 24
+    lidar_range: float = 3.5
+    """Max range of the lidar in metres (the TurtleBot3 LDS-01 reads 3.5 m)."""
+    lidar_noise_std: float = 0.0
+    """Standard deviation of additive Gaussian range noise in metres."""
+    episode_length: int = 300
+    """Control steps before truncation."""
+    control_dt: float = 0.1
+    """Seconds per control step."""
+    sim_dt: float = 0.025
+    """Physics timestep; control_dt / sim_dt substeps are taken per control step."""
+    discrete_linear: tuple[float, ...] = (0.0, 0.5, 1.0)
+    """Linear commands of the discrete action set (forward only: the goal is always ahead of
+    some heading, and turning in place covers what backing up would)."""
+    discrete_angular: tuple[float, ...] = (-1.0, -0.5, 0.0, 0.5, 1.0)
+    """Angular commands of the discrete action set; 3 x 5 = 15 actions by default."""
+    layout_candidates: int = 16
+    """Rejection-sampling candidates per placed object (the first feasible one is kept)."""
+    robot: RobotConfig = dataclasses.field(default_factory=RobotConfig)
+    reward: RewardConfig = dataclasses.field(default_factory=RewardConfig)
+
+    @property
+    def n_substeps(self) -> int:
+        return int(round(self.control_dt / self.sim_dt))
+
+    @property
+    def num_obstacles(self) -> int:
+        return self.num_pillars + self.num_movers
+
+    def replace(self, **changes) -> SceneConfig:
+        return dataclasses.replace(self, **changes)
+
+    def validate(self) -> SceneConfig:
+        """Raises ValueError naming the first offending value; returns self."""
+        positive = {
+            "arena_half_size": self.arena_half_size,
+            "pillar_radius": self.pillar_radius,
+            "mover_radius": self.mover_radius,
+            "goal_radius": self.goal_radius,
+            "lidar_range": self.lidar_range,
+            "episode_length": self.episode_length,
+            "control_dt": self.control_dt,
+            "sim_dt": self.sim_dt,
+            "layout_candidates": self.layout_candidates,
+        }
+        for key, value in positive.items():
+            if not value > 0:
+                raise ValueError(f"{key} must be positive, got {value!r}")
+        for key in ("num_pillars", "num_movers", "min_goal_distance", "lidar_noise_std"):
+            if getattr(self, key) < 0:
+                raise ValueError(f"{key} must be non-negative, got {getattr(self, key)!r}")
+        if not 1 <= self.num_lidar_beams <= 360:
+            raise ValueError(f"num_lidar_beams must be in [1, 360], got {self.num_lidar_beams!r}")
+        for key in ("discrete_linear", "discrete_angular"):
+            values = getattr(self, key)
+            if not values or any(abs(v) > 1 for v in values):
+                raise ValueError(f"{key} must be a non-empty tuple in [-1, 1], got {values!r}")
+        lo, hi = self.mover_speed
+        if not 0 <= lo <= hi:
+            raise ValueError(f"mover_speed must be 0 <= low <= high, got {self.mover_speed!r}")
+        if abs(self.n_substeps * self.sim_dt - self.control_dt) > 1e-9 or self.n_substeps < 1:
+            raise ValueError(
+                f"control_dt ({self.control_dt}) must be a whole multiple of sim_dt ({self.sim_dt})"
+            )
+        spawn_half = self.arena_half_size - self.robot.collision_radius - self.start_clearance
+        if spawn_half <= 0 or 2 * math.sqrt(2) * spawn_half < self.min_goal_distance:
+            raise ValueError(
+                f"arena_half_size={self.arena_half_size} is too small for "
+                f"min_goal_distance={self.min_goal_distance}"
+            )
+        self._validate_obstacle_fit()
+        self._validate_reward()
+        return self
+
+    def _validate_obstacle_fit(self) -> None:
+        passage = 2 * self.robot.collision_radius + 0.1
+        keep_out = self.pillar_radius + passage
+        free_half = self.arena_half_size - keep_out
+        if self.num_pillars and free_half <= 0:
+            raise ValueError(
+                f"pillar_radius={self.pillar_radius} does not fit in arena_half_size={self.arena_half_size}"
+            )
+        # Each pillar keeps a disc of radius (pillar_radius + passage / 2) free of other pillars;
+        # demand that the discs, with start and goal, fill at most half of the arena.
+        disc = math.pi * (self.pillar_radius + passage / 2) ** 2
+        reserved = 2 * math.pi * (self.robot.collision_radius + self.start_clearance) ** 2
+        area = (2 * self.arena_half_size) ** 2
+        if self.num_pillars * disc + reserved > 0.5 * area:
+            raise ValueError(
+                f"num_pillars={self.num_pillars} of radius {self.pillar_radius} cannot fit "
+                f"in an arena of half size {self.arena_half_size}"
+            )
+        if self.num_movers and self.arena_half_size <= self.mover_radius:
+            raise ValueError(f"mover_radius={self.mover_radius} does not fit in the arena")
+
+    def _validate_reward(self) -> None:
+        r = self.reward
+        if r.weighting not in ("fixed", "adaptive"):
+            raise ValueError(f"reward.weighting must be 'fixed' or 'adaptive', got {r.weighting!r}")
+        if min(r.w1, r.w2, r.w3) < 0 or abs(r.w1 + r.w2 + r.w3 - 1) > 1e-6:
+            raise ValueError(f"fixed weights must be >= 0 and sum to 1, got {(r.w1, r.w2, r.w3)!r}")
+        for key in ("w1_range", "w2_range"):
+            lo, hi = getattr(r, key)
+            if not 0 <= lo <= hi <= 1:
+                raise ValueError(f"reward.{key} must satisfy 0 <= low <= high <= 1, got {(lo, hi)!r}")
+        if r.w1_range[1] + r.w2_range[1] > 1:
+            raise ValueError(
+                f"reward.w1_range[1] + reward.w2_range[1] must be <= 1 so that w3 >= 0, got "
+                f"{r.w1_range[1]} + {r.w2_range[1]}"
+            )
+        for key in ("d_safe", "density_radius", "proximity_radius"):
+            if not getattr(r, key) > 0:
+                raise ValueError(f"reward.{key} must be positive, got {getattr(r, key)!r}")

@@ -1,0 +1,289 @@
+"""The MJX navigation env: a differential-drive robot reaching a goal among obstacles.
+
+Implements brax's `Env` interface on MJX directly. One env is one robot; batch with
+`jax.vmap(env.reset)` and `jax.vmap(env.step)`, and wrap with `envs.wrappers.AutoReset` for
+rollouts that run through episode ends.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from brax.envs import base as brax_base
+from flax import struct
+from mujoco import mjx
+
+from envs import reward as reward_lib
+from envs.config import SceneConfig
+from envs.layout import Layout, advance_movers, sample_layout
+from envs.scene import OBSTACLE_GROUP, build_model
+
+LIDAR_GEOMGROUP = tuple(int(g == OBSTACLE_GROUP) for g in range(6))
+
+
+@struct.dataclass
+class State(brax_base.State):
+    """brax's State with termination and truncation kept apart (`done` is their union)."""
+
+    terminated: jax.Array = None
+    truncated: jax.Array = None
+
+
+def yaw_of(quat: jax.Array) -> jax.Array:
+    """Heading (rotation about world z) of a (w, x, y, z) quaternion."""
+    w, x, y, z = quat
+    return jnp.arctan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
+
+
+def cast_lidar(
+    m: mjx.Model, d: mjx.Data, origin: jax.Array, rot: jax.Array, angles: jax.Array, max_range
+) -> jax.Array:
+    """Ranges of horizontal beams at `angles` (in the frame `rot`) against walls and obstacles.
+
+    Robot geoms (group 2), the floor (group 0) and the goal marker (group 3) are not seen.
+    A beam that hits nothing within `max_range` reads `max_range`.
+    """
+    local = jnp.stack([jnp.cos(angles), jnp.sin(angles), jnp.zeros_like(angles)], axis=-1)
+    dirs = local @ rot.T
+    dist, _ = jax.vmap(lambda v: mjx.ray(m, d, origin, v, geomgroup=LIDAR_GEOMGROUP))(dirs)
+    return jnp.where(dist < 0, max_range, jnp.minimum(dist, max_range))
+
+
+class NavEnv(brax_base.Env):
+    """Goal reaching among static pillars and moving obstacles (see docs/env.md)."""
+
+    def __init__(self, cfg: SceneConfig):
+        self.cfg = cfg.validate()
+        self.mj_model, self.ids = build_model(cfg)
+        self.mjx_model = mjx.put_model(self.mj_model)
+        self._data0 = mjx.make_data(self.mjx_model)
+        self._beam_angles = jnp.asarray(
+            np.arange(cfg.num_lidar_beams) * 2 * np.pi / cfg.num_lidar_beams, dtype=jnp.float32
+        )
+        radii = [cfg.pillar_radius] * cfg.num_pillars + [cfg.mover_radius] * cfg.num_movers
+        self._obstacle_radius = jnp.asarray(radii, dtype=jnp.float32).reshape(cfg.num_obstacles)
+        lin, ang = np.meshgrid(cfg.discrete_linear, cfg.discrete_angular, indexing="ij")
+        self.discrete_actions = jnp.asarray(np.stack([lin.ravel(), ang.ravel()], -1), jnp.float32)
+        """(num_discrete_actions, 2) continuous actions that the discrete indices stand for."""
+
+    # -- brax Env interface -------------------------------------------------------------------
+
+    @property
+    def observation_size(self) -> int:
+        return self.cfg.num_lidar_beams + 7
+
+    @property
+    def action_size(self) -> int:
+        return 2
+
+    @property
+    def num_discrete_actions(self) -> int:
+        return int(self.discrete_actions.shape[0])
+
+    @property
+    def backend(self) -> str:
+        return "mjx"
+
+    def reset(self, rng: jax.Array) -> State:
+        """Starts an episode in a freshly drawn random layout."""
+        rng, k_layout = jax.random.split(rng)
+        return self.reset_to(rng, sample_layout(k_layout, self.cfg))
+
+    def reset_to(self, rng: jax.Array, layout: Layout) -> State:
+        """Starts an episode in the given layout (for tests, evaluation and rendering)."""
+        rng, k_noise = jax.random.split(rng)
+        half_yaw = layout.start_yaw / 2
+        quat = jnp.stack([jnp.cos(half_yaw), 0.0, 0.0, jnp.sin(half_yaw)])
+        qpos = jnp.asarray(self.mj_model.qpos0, jnp.float32)
+        root = self.ids.root_qpos
+        qpos = qpos.at[root : root + 2].set(layout.start_xy).at[root + 3 : root + 7].set(quat)
+        mocap = self._data0.mocap_pos.at[self.ids.obstacle_mocap, :2].set(layout.obstacle_xy)
+        mocap = mocap.at[self.ids.goal_mocap, :2].set(layout.goal_xy)
+        data = self._data0.replace(qpos=qpos, mocap_pos=mocap)
+        data = mjx.kinematics(self.mjx_model, data)
+
+        zero_action = jnp.zeros(2)
+        obs, sensed = self._observe(data, layout.goal_xy, zero_action, k_noise)
+        d_goal = sensed["distance_to_goal"]
+        info = {
+            "rng": rng,
+            "step": jnp.zeros((), jnp.int32),
+            "goal_xy": layout.goal_xy,
+            "obstacle_vel": layout.obstacle_vel,
+            "prev_action": zero_action,
+            "goal_distance": d_goal,
+            "path_length": jnp.zeros(()),
+        }
+        zero = jnp.zeros(())
+        metrics = {key: zero for key in self.metric_names}
+        metrics.update(distance_to_goal=d_goal, parked=layout.parked.astype(jnp.float32))
+        false = jnp.zeros((), bool)
+        return State(
+            pipeline_state=data,
+            obs=obs,
+            reward=zero,
+            done=false,
+            metrics=metrics,
+            info=info,
+            terminated=false,
+            truncated=false,
+        )
+
+    def step(self, state: State, action: jax.Array) -> State:
+        cfg = self.cfg
+        info = state.info
+        action = jnp.clip(action, -1.0, 1.0)
+        data = state.pipeline_state
+        ids = self.ids
+
+        xy, vel = advance_movers(
+            data.mocap_pos[ids.obstacle_mocap, :2],
+            info["obstacle_vel"],
+            self._obstacle_radius,
+            cfg.arena_half_size,
+            cfg.control_dt,
+        )
+        data = data.replace(
+            mocap_pos=data.mocap_pos.at[ids.obstacle_mocap, :2].set(xy),
+            ctrl=self.wheel_speeds(action),
+        )
+
+        def substep(_, carry):
+            data, hit = carry
+            data = mjx.step(self.mjx_model, data)
+            return data, hit | self._chassis_touches_obstacle(data)
+
+        data, collision = jax.lax.fori_loop(
+            0, cfg.n_substeps, substep, (data, jnp.zeros((), bool))
+        )
+
+        rng, k_noise = jax.random.split(info["rng"])
+        obs, sensed = self._observe(data, info["goal_xy"], action, k_noise)
+        d_cur = sensed["distance_to_goal"]
+        success = (d_cur < cfg.goal_radius) & ~collision
+        terminated = success | collision
+        step = info["step"] + 1
+        truncated = (step >= cfg.episode_length) & ~terminated
+
+        rcfg = cfg.reward
+        terms = reward_lib.reward_terms(
+            rcfg, info["goal_distance"], d_cur, sensed["d_obs"], action, info["prev_action"],
+            success, collision,
+        )  # fmt: skip
+        density = reward_lib.obstacle_density(rcfg, sensed["ranges"])
+        proximity = reward_lib.goal_proximity(rcfg, d_cur)
+        weights = reward_lib.reward_weights(rcfg, density, proximity)
+        reward = reward_lib.total_reward(rcfg, terms, weights)
+
+        robot_xy = data.qpos[ids.root_qpos : ids.root_qpos + 2]
+        prev_xy = state.pipeline_state.qpos[ids.root_qpos : ids.root_qpos + 2]
+        path_length = info["path_length"] + jnp.linalg.norm(robot_xy - prev_xy)
+        metrics = {
+            "success": success.astype(jnp.float32),
+            "collision": collision.astype(jnp.float32),
+            "timeout": truncated.astype(jnp.float32),
+            "distance_to_goal": d_cur,
+            "path_length": path_length,
+            "d_obs": sensed["d_obs"],
+            "density": density,
+            "proximity": proximity,
+            "parked": state.metrics["parked"],
+            **{f"reward/{k}": v for k, v in terms.items()},
+            **{f"weight/w{i + 1}": weights[i] for i in range(3)},
+        }
+        info = {
+            **info,
+            "rng": rng,
+            "step": step,
+            "obstacle_vel": vel,
+            "prev_action": action,
+            "goal_distance": d_cur,
+            "path_length": path_length,
+        }
+        return state.replace(
+            pipeline_state=data,
+            obs=obs,
+            reward=reward,
+            done=terminated | truncated,
+            metrics=metrics,
+            info=info,
+            terminated=terminated,
+            truncated=truncated,
+        )
+
+    # -- pieces -------------------------------------------------------------------------------
+
+    @property
+    def metric_names(self) -> tuple[str, ...]:
+        terms = ("r_dis", "r_obs", "r_smo", "goal", "collision")
+        return (
+            "success", "collision", "timeout", "distance_to_goal", "path_length", "d_obs",
+            "density", "proximity", "parked",
+            *(f"reward/{t}" for t in terms), "weight/w1", "weight/w2", "weight/w3",
+        )  # fmt: skip
+
+    def wheel_speeds(self, action: jax.Array) -> jax.Array:
+        """Diff-drive inverse kinematics: (linear, angular) in [-1, 1]^2 to wheel rad/s."""
+        robot = self.cfg.robot
+        v = action[0] * robot.max_linear_speed
+        w = action[1] * robot.max_angular_speed
+        half_track = robot.track / 2
+        return jnp.stack([v - w * half_track, v + w * half_track]) / robot.wheel_radius
+
+    def robot_pose(self, data: mjx.Data) -> tuple[jax.Array, jax.Array]:
+        """(xy, yaw) of the chassis from the free joint."""
+        root = self.ids.root_qpos
+        return data.qpos[root : root + 2], yaw_of(data.qpos[root + 3 : root + 7])
+
+    def lidar(self, data: mjx.Data) -> jax.Array:
+        """Noise-free ranges of all beams, in metres."""
+        site = self.ids.lidar_site
+        return cast_lidar(
+            self.mjx_model,
+            data,
+            data.site_xpos[site],
+            data.site_xmat[site],
+            self._beam_angles,
+            self.cfg.lidar_range,
+        )
+
+    def _chassis_touches_obstacle(self, data: mjx.Data) -> jax.Array:
+        contact = data._impl.contact
+        chassis = self.ids.chassis_geom
+        involved = (contact.geom1 == chassis) | (contact.geom2 == chassis)
+        return jnp.any(involved & (contact.dist < 0))
+
+    def _observe(self, data, goal_xy, action, key) -> tuple[jax.Array, dict[str, jax.Array]]:
+        cfg = self.cfg
+        ranges = self.lidar(data)
+        noisy = ranges
+        if cfg.lidar_noise_std > 0:
+            noise = cfg.lidar_noise_std * jax.random.normal(key, ranges.shape)
+            noisy = jnp.clip(ranges + noise, 0.0, cfg.lidar_range)
+        xy, yaw = self.robot_pose(data)
+        delta = goal_xy - xy
+        d_goal = jnp.linalg.norm(delta)
+        bearing = jnp.arctan2(delta[1], delta[0]) - yaw
+        root = self.ids.root_qvel
+        heading = jnp.stack([jnp.cos(yaw), jnp.sin(yaw)])
+        speed = jnp.dot(data.qvel[root : root + 2], heading)
+        yaw_rate = data.qvel[root + 5]
+        diagonal = 2 * np.sqrt(2) * cfg.arena_half_size
+        obs = jnp.concatenate(
+            [
+                noisy / cfg.lidar_range,
+                jnp.stack(
+                    [
+                        d_goal / diagonal,
+                        jnp.sin(bearing),
+                        jnp.cos(bearing),
+                        speed / cfg.robot.max_linear_speed,
+                        yaw_rate / cfg.robot.max_angular_speed,
+                    ]
+                ),
+                action,
+            ]
+        )
+        d_obs = jnp.maximum(jnp.min(noisy) - cfg.robot.collision_radius, 0.0)
+        return obs, {"ranges": noisy, "distance_to_goal": d_goal, "d_obs": d_obs}

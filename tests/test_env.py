@@ -1,0 +1,290 @@
+"""The MJX navigation env: physics, lidar, kinematics, events, resets, contract, bad input."""
+
+import jax
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+import pytest
+from mujoco import mjx
+
+import envs
+from envs.layout import Layout, passage_width, sample_layout
+from envs.nav_env import LIDAR_GEOMGROUP
+
+
+def make_layout(cfg, start=(0.0, 0.0), yaw=0.0, goal=(1.5, 1.5), obstacles=None):
+    """A hand-built layout; obstacles not given are parked out of the arena."""
+    n = cfg.num_obstacles
+    xy = np.stack([cfg.arena_half_size + 1.0 + np.arange(n), np.full(n, cfg.arena_half_size + 1)], -1)
+    for i, pos in (obstacles or {}).items():
+        xy[i] = pos
+    return Layout(
+        start_xy=jnp.array(start, jnp.float32),
+        start_yaw=jnp.array(yaw, jnp.float32),
+        goal_xy=jnp.array(goal, jnp.float32),
+        obstacle_xy=jnp.asarray(xy, jnp.float32).reshape(n, 2),
+        obstacle_vel=jnp.zeros((n, 2)),
+        parked=jnp.array(0),
+    )
+
+
+@pytest.fixture(scope="module")
+def env():
+    return envs.make("static", episode_length=40)
+
+
+@pytest.fixture(scope="module")
+def jit_step(env):
+    return jax.jit(env.step)
+
+
+@pytest.fixture(scope="module")
+def jit_reset_to(env):
+    return jax.jit(env.reset_to)
+
+
+def drive(env, jit_step, state, action, steps):
+    states = [state]
+    for _ in range(steps):
+        states.append(jit_step(states[-1], jnp.asarray(action, jnp.float32)))
+    return states
+
+
+def test_physics_matches_c_mujoco(env):
+    """mjx.step follows mj_step on the same model and state within 1e-3 over 40 steps."""
+    m = env.mj_model
+    d = mujoco.MjData(m)
+    d.qpos[2] = 0.033
+    d.ctrl[:] = [5.0, 3.0]
+    mx = env.mjx_model
+    dx = mjx.put_data(m, d)
+    step = jax.jit(mjx.step)
+    for _ in range(40):
+        mujoco.mj_step(m, d)
+        dx = step(mx, dx)
+    np.testing.assert_allclose(np.asarray(dx.qpos), d.qpos, atol=1e-3)
+    np.testing.assert_allclose(np.asarray(dx.qvel), d.qvel, atol=1e-2)
+    assert d.qpos[0] > 0.1  # it really drove
+
+
+def test_lidar_matches_mj_ray_and_geometry(env, jit_reset_to):
+    cfg = env.cfg
+    layout = make_layout(cfg, start=(-0.5, 0.3), yaw=0.0, obstacles={0: (0.5, 0.3), 1: (-0.5, -1.0)})
+    state = jit_reset_to(jax.random.key(0), layout)
+    ranges = np.asarray(env.lidar(state.pipeline_state))
+
+    m = env.mj_model
+    d = mjx.get_data(m, state.pipeline_state)
+    origin = d.site_xpos[env.ids.lidar_site].copy()
+    rot = d.site_xmat[env.ids.lidar_site].reshape(3, 3)
+    group = np.array(LIDAR_GEOMGROUP, np.uint8)
+    expected = []
+    for a in np.arange(cfg.num_lidar_beams) * 2 * np.pi / cfg.num_lidar_beams:
+        vec = rot @ np.array([np.cos(a), np.sin(a), 0.0])
+        dist = mujoco.mj_ray(m, d, origin, vec, group, 1, -1, np.zeros(1, np.int32))
+        expected.append(cfg.lidar_range if dist < 0 else min(dist, cfg.lidar_range))
+    np.testing.assert_allclose(ranges, expected, atol=1e-4)
+
+    # Analytic: beam 0 looks along +x at pillar 0, beam N/4 along +y at the wall y = h, beam
+    # 3N/4 along -y at pillar 1.
+    n = cfg.num_lidar_beams
+    lidar_x, lidar_y = origin[0], origin[1]
+    assert ranges[0] == pytest.approx(0.5 - lidar_x - cfg.pillar_radius, abs=1e-3)
+    assert ranges[n // 4] == pytest.approx(cfg.arena_half_size - lidar_y, abs=1e-3)
+    # pillar 1 sits 0.032 m to the side of that beam (the lidar is behind the axle): a chord
+    offset = -0.5 - lidar_x
+    chord = np.sqrt(cfg.pillar_radius**2 - offset**2)
+    assert ranges[3 * n // 4] == pytest.approx(lidar_y + 1.0 - chord, abs=1e-3)
+    # the beam toward -x sees the wall behind, not the robot itself
+    assert ranges[n // 2] == pytest.approx(lidar_x + cfg.arena_half_size, abs=1e-3)
+
+
+def test_forward_and_turn_in_place(env, jit_step, jit_reset_to):
+    cfg = env.cfg
+    yaw = 0.7
+    state = jit_reset_to(jax.random.key(1), make_layout(cfg, start=(-1.0, -1.0), yaw=yaw))
+    states = drive(env, jit_step, state, [1.0, 0.0], 15)
+    start, end = (np.asarray(env.robot_pose(s.pipeline_state)[0]) for s in (states[5], states[15]))
+    delta = end - start
+    speed = np.linalg.norm(delta) / (10 * cfg.control_dt)
+    # equal wheel speeds: along the heading at the commanded 0.22 m/s (within 3 %)
+    assert speed == pytest.approx(cfg.robot.max_linear_speed, rel=0.03)
+    assert np.arctan2(delta[1], delta[0]) == pytest.approx(yaw, abs=0.02)
+
+    state = jit_reset_to(jax.random.key(2), make_layout(cfg, start=(0.0, 0.0), yaw=0.0))
+    states = drive(env, jit_step, state, [0.0, 1.0], 10)
+    xy0, _ = env.robot_pose(states[0].pipeline_state)
+    xy, _ = env.robot_pose(states[10].pipeline_state)
+    yaw_rates = [float(s.pipeline_state.qvel[5]) for s in states[5:]]
+    # opposite wheel speeds: a turn in place at the commanded 2.84 rad/s (within 3 %)
+    assert np.mean(yaw_rates) == pytest.approx(cfg.robot.max_angular_speed, rel=0.03)
+    assert np.linalg.norm(np.asarray(xy - xy0)) < 0.01
+
+
+def test_pillar_collision_terminates(env, jit_step, jit_reset_to):
+    cfg = env.cfg
+    layout = make_layout(cfg, start=(0.0, 0.0), goal=(-1.5, -1.5), obstacles={0: (0.6, 0.0)})
+    states = drive(env, jit_step, jit_reset_to(jax.random.key(3), layout), [1.0, 0.0], 30)
+    ends = [i for i, s in enumerate(states) if bool(s.done)]
+    assert ends, "never collided"
+    hit = states[ends[0]]
+    assert bool(hit.terminated) and not bool(hit.truncated)
+    assert float(hit.metrics["collision"]) == 1.0 and float(hit.metrics["success"]) == 0.0
+    # it hit when the gap closed: the chassis sphere is 0.032 m behind the axle, so the gap is
+    # 0.6 + 0.032 - 0.09 - 0.12 = 0.422 m, about 20 steps at 0.0216 m per step
+    assert 18 <= ends[0] <= 23
+    assert float(hit.metrics["reward/collision"]) == 1.0
+    assert float(hit.reward) < -cfg.reward.collision_penalty + 2
+
+
+def test_wall_collision_terminates(env, jit_step, jit_reset_to):
+    cfg = env.cfg
+    layout = make_layout(cfg, start=(1.5, 0.0), goal=(-1.5, 0.0))
+    states = drive(env, jit_step, jit_reset_to(jax.random.key(4), layout), [1.0, 0.0], 30)
+    ends = [i for i, s in enumerate(states) if bool(s.done)]
+    assert ends and float(states[ends[0]].metrics["collision"]) == 1.0
+
+
+def test_goal_success_and_time_limit(env, jit_step, jit_reset_to):
+    cfg = env.cfg
+    layout = make_layout(cfg, start=(0.0, 0.0), goal=(0.6, 0.0))
+    states = drive(env, jit_step, jit_reset_to(jax.random.key(5), layout), [1.0, 0.0], 30)
+    ends = [i for i, s in enumerate(states) if bool(s.done)]
+    assert ends
+    win = states[ends[0]]
+    assert float(win.metrics["success"]) == 1.0 and bool(win.terminated)
+    assert float(win.metrics["distance_to_goal"]) < cfg.goal_radius
+    assert float(win.reward) > cfg.reward.goal_bonus - 1
+    # approaching the goal: r_dis positive before the end
+    assert float(states[ends[0] - 1].metrics["reward/r_dis"]) > 0
+
+    states = drive(env, jit_step, jit_reset_to(jax.random.key(6), layout), [0.0, 0.0], 40)
+    assert not any(bool(s.done) for s in states[:40])
+    last = states[40]
+    assert bool(last.truncated) and not bool(last.terminated) and bool(last.done)
+    assert float(last.metrics["timeout"]) == 1.0
+
+
+def test_layouts_are_random_and_feasible():
+    cfg = envs.default_config("dense")
+    layouts = jax.jit(jax.vmap(lambda k: sample_layout(k, cfg)))(
+        jax.random.split(jax.random.key(0), 512)
+    )
+    start, goal, obst = (np.asarray(x) for x in (layouts.start_xy, layouts.goal_xy, layouts.obstacle_xy))
+    assert len(np.unique(start.round(4), axis=0)) == 512
+    assert len(np.unique(goal.round(4), axis=0)) == 512
+    assert np.all(np.linalg.norm(goal - start, axis=-1) >= cfg.min_goal_distance)
+    placed = np.asarray(layouts.parked) == 0
+    assert placed.mean() > 0.95
+    robot_r = cfg.robot.collision_radius
+    pillars = obst[:, : cfg.num_pillars]
+    movers = obst[:, cfg.num_pillars :]
+    inside = np.all(np.abs(pillars) < cfg.arena_half_size, axis=-1)
+    for point, clearance in ((start, cfg.start_clearance), (goal, cfg.start_clearance)):
+        gap = np.linalg.norm(pillars - point[:, None], axis=-1) - cfg.pillar_radius - robot_r
+        assert np.all(gap[inside] >= clearance - 1e-5)
+    gap = np.linalg.norm(movers - start[:, None], axis=-1) - cfg.mover_radius - robot_r
+    inside = np.all(np.abs(movers) < cfg.arena_half_size, axis=-1)
+    assert np.all(gap[inside] >= cfg.mover_start_clearance - 1e-5)
+    pair = np.linalg.norm(pillars[:, :, None] - pillars[:, None], axis=-1)
+    pair += np.eye(cfg.num_pillars) * 1e3
+    assert np.all(pair >= 2 * cfg.pillar_radius + passage_width(cfg) - 1e-5)
+
+
+def test_movers_move_and_bounce():
+    from envs.layout import advance_movers
+
+    xy = jnp.array([[1.8, 0.0], [0.0, 0.0]])
+    vel = jnp.array([[0.5, 0.1], [0.0, 0.0]])
+    nxt, v = advance_movers(xy, vel, jnp.array([0.15, 0.15]), 2.0, 0.2)
+    # 1.8 + 0.1 = 1.9 is past the bound 1.85: reflected to 1.8, velocity flipped
+    np.testing.assert_allclose(np.asarray(nxt), [[1.8, 0.02], [0.0, 0.0]], atol=1e-6)
+    np.testing.assert_allclose(np.asarray(v), [[-0.5, 0.1], [0.0, 0.0]])
+
+
+@pytest.fixture(scope="module")
+def batched_dynamic():
+    env = envs.AutoReset(envs.make("dynamic", episode_length=25))
+    batch = 64
+
+    @jax.jit
+    def rollout(state, key):
+        def body(state, key):
+            action = jax.random.uniform(key, (batch, 2), minval=-1, maxval=1)
+            nxt = jax.vmap(env.step)(state, action)
+            return nxt, (nxt.reward, nxt.done, nxt.info["goal_xy"], nxt.obs, nxt.info["final_obs"])
+
+        return jax.lax.scan(body, state, jax.random.split(key, 500))
+
+    state = jax.jit(jax.vmap(env.reset))(jax.random.split(jax.random.key(0), batch))
+    return env, state, rollout
+
+
+def test_long_batched_rollout_finite_and_autoreset_draws_new_layouts(batched_dynamic):
+    env, state, rollout = batched_dynamic
+    goal0 = np.asarray(state.info["goal_xy"])
+    total_done = 0
+    for i in range(3):  # 64 envs x 1500 steps
+        state, (reward, done, goal, obs, final_obs) = rollout(state, jax.random.key(i + 1))
+        assert np.isfinite(np.asarray(reward)).all() and np.isfinite(np.asarray(obs)).all()
+        total_done += int(done.sum())
+        done = np.asarray(done)
+        goal = np.asarray(goal)
+        # the state returned on the step that ends an episode holds the next episode's layout:
+        # a new goal, different from the one of the step before
+        t, b = np.nonzero(done[1:])
+        assert len(t) > 0
+        assert np.all(np.linalg.norm(goal[t + 1, b] - goal[t, b], axis=-1) > 1e-4)
+        if i == 0:
+            assert np.all(np.linalg.norm(goal[-1] - goal0, axis=-1) > 1e-4)
+        # the terminal observation is kept apart from the reset observation
+        obs, final_obs = np.asarray(obs), np.asarray(final_obs)
+        assert np.all(np.abs(obs[done] - final_obs[done]).max(-1) > 0)
+        np.testing.assert_array_equal(obs[~done], final_obs[~done])
+    assert total_done >= 64 * 1500 // 25
+    z = np.asarray(state.pipeline_state.qpos[:, 2])
+    assert np.all(np.abs(z - 0.033) < 0.02)  # upright on its wheels
+
+
+@pytest.mark.parametrize("name", envs.scene_names())
+def test_contract_every_scene(name):
+    env = envs.AutoReset(envs.make(name, num_lidar_beams=16))
+    batch = 3
+    reset = jax.jit(jax.vmap(env.reset))
+    step = jax.jit(jax.vmap(env.step))
+    state = reset(jax.random.split(jax.random.key(0), batch))
+    assert state.obs.shape == (batch, env.observation_size) == (batch, 16 + 7)
+    assert state.obs.dtype == jnp.float32
+    nxt = step(state, jnp.zeros((batch, env.action_size)))
+    for field in ("reward", "done", "terminated", "truncated"):
+        assert getattr(nxt, field).shape == (batch,)
+    assert nxt.terminated.dtype == jnp.bool_ and nxt.truncated.dtype == jnp.bool_
+    assert set(state.metrics) == set(nxt.metrics)
+    for key, value in nxt.metrics.items():
+        assert value.shape == (batch,), key
+        assert np.isfinite(np.asarray(value)).all(), key
+    assert env.discrete_actions.shape == (15, 2)
+    assert jax.tree.structure(state) == jax.tree.structure(nxt)
+
+
+@pytest.mark.parametrize(
+    "overrides, message",
+    [
+        ({"num_lidar_beams": 0}, "num_lidar_beams"),
+        ({"num_lidar_beams": 361}, "num_lidar_beams"),
+        ({"num_pillars": -1}, "num_pillars"),
+        ({"arena_half_size": -2.0}, "arena_half_size"),
+        ({"episode_length": 0}, "episode_length"),
+        ({"num_pillars": 60}, "num_pillars=60"),
+        ({"sim_dt": 0.03}, "control_dt"),
+        ({"mover_speed": (0.2, 0.1)}, "mover_speed"),
+    ],
+)
+def test_bad_config_raises_naming_the_value(overrides, message):
+    with pytest.raises(ValueError, match=message):
+        envs.default_config("dynamic").replace(**overrides).validate()
+
+
+def test_unknown_scene():
+    with pytest.raises(ValueError, match="unknown scene 'moon'"):
+        envs.make("moon")
