@@ -1,0 +1,96 @@
+"""Deterministic (or stochastic) test episodes in parallel, and their summary with intervals."""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+EVAL_KEYS = ("success", "collision", "timeout", "return", "length", "path_length")
+
+
+def make_evaluator(env, policy: Callable, num_episodes: int, deterministic: bool = True):
+    """Returns `evaluate(params, key) -> dict of per-episode arrays`.
+
+    `env` is the raw env (no auto-reset): each of `num_episodes` envs plays one episode from
+    its own fresh layout, until it terminates or is truncated; steps after that are ignored.
+    """
+    if num_episodes < 1:
+        raise ValueError(f"num_episodes must be positive, got {num_episodes}")
+    max_steps = env.cfg.episode_length
+    reset = jax.vmap(env.reset)
+    step = jax.vmap(env.step)
+
+    def evaluate(params, key) -> dict[str, jax.Array]:
+        k_reset, k_act = jax.random.split(key)
+        state = reset(jax.random.split(k_reset, num_episodes))
+        zeros = jnp.zeros(num_episodes)
+        acc = {
+            "active": jnp.ones(num_episodes, bool),
+            "return": zeros,
+            "length": zeros,
+            **{k: zeros for k in ("success", "collision", "timeout", "path_length")},
+        }
+
+        def body(carry, key):
+            state, acc = carry
+            action = policy(params, state.obs, key, deterministic)
+            nxt = step(state, action)
+            live = acc["active"]
+            out = {
+                "active": live & ~nxt.done,
+                "return": acc["return"] + jnp.where(live, nxt.reward, 0.0),
+                "length": acc["length"] + live,
+            }
+            for k in ("success", "collision", "timeout", "path_length"):
+                out[k] = jnp.where(live & nxt.done, nxt.metrics[k], acc[k])
+            return (nxt, out), None
+
+        (_, acc), _ = jax.lax.scan(body, (state, acc), jax.random.split(k_act, max_steps))
+        return {k: acc[k] for k in EVAL_KEYS}
+
+    return evaluate
+
+
+def wilson_interval(successes: int, n: int, z: float = 1.96) -> tuple[float, float]:
+    """95% Wilson score interval of a proportion."""
+    if n == 0:
+        return (math.nan, math.nan)
+    p = successes / n
+    denom = 1 + z * z / n
+    centre = (p + z * z / (2 * n)) / denom
+    half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / denom
+    return (max(0.0, centre - half), min(1.0, centre + half))
+
+
+def mean_interval(values: np.ndarray, z: float = 1.96) -> tuple[float, float, float]:
+    """Mean and normal-approximation 95% interval (NaN for an empty sample)."""
+    values = np.asarray(values, float)
+    if values.size == 0:
+        return (math.nan, math.nan, math.nan)
+    mean = float(values.mean())
+    half = z * float(values.std(ddof=1)) / math.sqrt(values.size) if values.size > 1 else 0.0
+    return (mean, mean - half, mean + half)
+
+
+def summarise(episodes: dict[str, np.ndarray]) -> dict[str, dict[str, float]]:
+    """Rates with Wilson intervals; return, and path length / time to goal of successes."""
+    ep = {k: np.asarray(v) for k, v in episodes.items()}
+    n = ep["success"].size
+    out = {}
+    for key in ("success", "collision", "timeout"):
+        count = int(ep[key].sum())
+        lo, hi = wilson_interval(count, n)
+        out[f"{key}_rate"] = {"value": count / n, "low": lo, "high": hi}
+    for name, values in (
+        ("return", ep["return"]),
+        ("path_length_success", ep["path_length"][ep["success"] > 0]),
+        ("steps_to_goal_success", ep["length"][ep["success"] > 0]),
+    ):
+        mean, lo, hi = mean_interval(values)
+        out[name] = {"value": mean, "low": lo, "high": hi}
+    out["episodes"] = {"value": float(n), "low": float(n), "high": float(n)}
+    return out

@@ -1,0 +1,74 @@
+"""Flax (linen) networks shared by every algorithm: one MLP torso, then task heads."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import flax.linen as nn
+import jax
+import jax.numpy as jnp
+
+LOG_STD_MIN = -5.0
+LOG_STD_MAX = 2.0
+
+
+class MLP(nn.Module):
+    """Dense layers with ReLU between them (none after the last)."""
+
+    sizes: Sequence[int]
+    activate_final: bool = False
+
+    @nn.compact
+    def __call__(self, x: jax.Array) -> jax.Array:
+        for i, size in enumerate(self.sizes):
+            x = nn.Dense(size, kernel_init=nn.initializers.lecun_uniform())(x)
+            if i < len(self.sizes) - 1 or self.activate_final:
+                x = nn.relu(x)
+        return x
+
+
+class GaussianActor(nn.Module):
+    """Mean and log standard deviation of a diagonal Gaussian (squashed by tanh outside)."""
+
+    hidden: Sequence[int]
+    action_size: int
+
+    @nn.compact
+    def __call__(self, obs: jax.Array) -> tuple[jax.Array, jax.Array]:
+        x = MLP(self.hidden, activate_final=True)(obs)
+        mean = nn.Dense(self.action_size)(x)
+        log_std = nn.Dense(self.action_size)(x)
+        return mean, jnp.clip(log_std, LOG_STD_MIN, LOG_STD_MAX)
+
+
+class TwinCritic(nn.Module):
+    """Two independent Q(s, a) heads; returns shape (2, ...)."""
+
+    hidden: Sequence[int]
+
+    @nn.compact
+    def __call__(self, obs: jax.Array, action: jax.Array) -> jax.Array:
+        x = jnp.concatenate([obs, action], axis=-1)
+        q1 = MLP((*self.hidden, 1))(x)[..., 0]
+        q2 = MLP((*self.hidden, 1))(x)[..., 0]
+        return jnp.stack([q1, q2])
+
+
+def tanh_gaussian_sample(
+    mean: jax.Array, log_std: jax.Array, key: jax.Array
+) -> tuple[jax.Array, jax.Array]:
+    """A tanh-squashed Gaussian sample and its log-probability (with the tanh correction).
+
+    log pi(a) = log N(u; mean, std) - sum log(1 - tanh(u)^2), computed in the stable form
+    log(1 - tanh(u)^2) = 2 * (log 2 - u - softplus(-2u)).
+    """
+    std = jnp.exp(log_std)
+    u = mean + std * jax.random.normal(key, mean.shape)
+    return jnp.tanh(u), tanh_gaussian_log_prob(mean, log_std, u)
+
+
+def tanh_gaussian_log_prob(mean: jax.Array, log_std: jax.Array, u: jax.Array) -> jax.Array:
+    """log-probability of tanh(u) when u ~ N(mean, exp(log_std)^2), summed over the last axis."""
+    gauss = -0.5 * jnp.square((u - mean) / jnp.exp(log_std)) - log_std - 0.5 * jnp.log(2 * jnp.pi)
+    correction = 2.0 * (jnp.log(2.0) - u - jax.nn.softplus(-2.0 * u))
+    return jnp.sum(gauss - correction, axis=-1)

@@ -1,0 +1,56 @@
+"""What every algorithm shares around the env: counters, episode statistics, finiteness."""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+from flax import struct
+
+from envs.wrappers import EPISODE_KEYS
+WEIGHT_KEYS = ("weight/w1", "weight/w2", "weight/w3")
+
+
+@struct.dataclass
+class Counters:
+    iteration: jax.Array
+    env_steps: jax.Array
+    grad_steps: jax.Array
+    episodes: jax.Array
+
+
+def counters_init() -> Counters:
+    zero = jnp.zeros((), jnp.int32)
+    return Counters(iteration=zero, env_steps=zero, grad_steps=zero, episodes=zero)
+
+
+def step_statistics(env_state) -> dict[str, jax.Array]:
+    """Sums over the batch of one env step: finished episodes and their statistics, weights."""
+    done = env_state.done.astype(jnp.float32)
+    out = {"episodes": done.sum()}
+    for key in EPISODE_KEYS:
+        out[f"episode_sum/{key}"] = jnp.sum(env_state.metrics.get(f"episode/{key}", 0.0 * done))
+    for key in WEIGHT_KEYS:
+        if key in env_state.metrics:
+            out[key] = jnp.mean(env_state.metrics[key])
+    return out
+
+
+def summarise_steps(stats: dict[str, jax.Array]) -> dict[str, jax.Array]:
+    """Turns stacked `step_statistics` (leading axis = steps) into iteration metrics.
+
+    Episode means are over the episodes that finished this iteration (NaN if none did).
+    """
+    episodes = stats["episodes"].sum()
+    out = {"episodes_finished": episodes}
+    for key in EPISODE_KEYS:
+        total = stats[f"episode_sum/{key}"].sum()
+        out[f"episode/{key}"] = jnp.where(episodes > 0, total / jnp.maximum(episodes, 1), jnp.nan)
+    for key in WEIGHT_KEYS:
+        if key in stats:
+            out[key] = stats[key].mean()
+    return out
+
+
+def all_finite(tree) -> jax.Array:
+    leaves = [jnp.all(jnp.isfinite(x)) for x in jax.tree.leaves(tree) if jnp.issubdtype(x.dtype, jnp.floating)]
+    return jnp.all(jnp.stack(leaves)) if leaves else jnp.array(True)

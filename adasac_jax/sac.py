@@ -1,0 +1,346 @@
+"""SAC and improved SAC (adaptive learning rate), massively vectorised.
+
+`make_sac(config, env)` returns pure functions:
+- `init(key) -> SACState` (networks, optimisers, an empty buffer, reset envs);
+- `prefill(state) -> state` (random actions until `learning_starts` transitions are stored);
+- `train_iteration(state) -> (state, metrics)`: `steps_per_iteration` times, step all
+  `num_envs` envs once with the current policy, store the transitions, and take
+  `grad_updates_per_step` gradient steps; then update the adaptive learning rate.
+- `policy(params, obs, key, deterministic) -> action`, the contract shared with evaluation.
+The caller jits them (donating the state) and decides how to loop, log and checkpoint.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from collections.abc import Callable
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import optax
+from flax import struct
+
+from adasac_jax import losses
+from adasac_jax.adaptive_lr import (
+    AdaptiveLRConfig,
+    AdaptiveLRState,
+    adaptive_lr_init,
+    adaptive_lr_update,
+)
+from adasac_jax.buffer import BufferState, Transition, buffer_add, buffer_init, buffer_sample
+from adasac_jax.gradients import gradient_step
+from adasac_jax.networks import GaussianActor, TwinCritic, tanh_gaussian_sample
+from adasac_jax.normalizer import RunningStats, normalize, stats_init, stats_update
+from adasac_jax.rollout import Counters, all_finite, counters_init, step_statistics, summarise_steps
+
+
+@dataclasses.dataclass(frozen=True)
+class SACConfig:
+    """Static configuration: shapes, counts and switches (changing one recompiles)."""
+
+    num_envs: int = 64
+    batch_size: int = 256
+    buffer_size: int = 100_000
+    hidden: tuple[int, ...] = (256, 256)
+    grad_updates_per_step: int = 4
+    steps_per_iteration: int = 50
+    learning_starts: int = 5_000
+    learn_alpha: bool = True
+    adaptive_lr: bool = False
+    adaptive_lr_config: AdaptiveLRConfig = AdaptiveLRConfig()
+    normalize_obs: bool = True
+    # Initial values of the traced hyperparameters (SACHyperparams).
+    actor_lr: float = 3e-4
+    critic_lr: float = 3e-4
+    alpha_lr: float = 3e-4
+    gamma: float = 0.99
+    tau: float = 0.005
+    init_alpha: float = 0.2
+    target_entropy: float | None = None
+    """Defaults to -action_size."""
+
+    def validate(self) -> SACConfig:
+        for key in ("num_envs", "batch_size", "buffer_size", "grad_updates_per_step",
+                    "steps_per_iteration"):  # fmt: skip
+            if getattr(self, key) < 1:
+                raise ValueError(f"{key} must be positive, got {getattr(self, key)}")
+        if self.learning_starts < 0:
+            raise ValueError(f"learning_starts must be non-negative, got {self.learning_starts}")
+        if any(h < 1 for h in self.hidden) or not self.hidden:
+            raise ValueError(f"hidden sizes must be positive, got {self.hidden}")
+        for key in ("actor_lr", "critic_lr", "alpha_lr", "init_alpha", "tau"):
+            if not getattr(self, key) > 0:
+                raise ValueError(f"{key} must be > 0, got {getattr(self, key)}")
+        if not 0 <= self.gamma <= 1:
+            raise ValueError(f"gamma must be in [0, 1], got {self.gamma}")
+        if self.tau > 1:
+            raise ValueError(f"tau must be in (0, 1], got {self.tau}")
+        if self.batch_size > self.buffer_size:
+            raise ValueError(
+                f"batch_size={self.batch_size} is larger than buffer_size={self.buffer_size}"
+            )
+        if self.num_envs > self.buffer_size:
+            raise ValueError(f"num_envs={self.num_envs} is larger than buffer_size={self.buffer_size}")
+        return self
+
+
+@struct.dataclass
+class SACHyperparams:
+    """Traced hyperparameters: a sweep over them is a vmap, not a recompile."""
+
+    actor_lr: jax.Array
+    """Base policy learning rate eta_0 (the adaptive multiplier scales it)."""
+    gamma: jax.Array
+    tau: jax.Array
+    target_entropy: jax.Array
+
+
+@struct.dataclass
+class PolicyParams:
+    """What the policy needs: actor weights and the observation statistics."""
+
+    actor: Any
+    obs_stats: RunningStats | None
+
+
+@struct.dataclass
+class SACState:
+    actor_params: Any
+    critic_params: Any
+    target_critic_params: Any
+    log_alpha: jax.Array
+    actor_opt_state: Any
+    critic_opt_state: Any
+    alpha_opt_state: Any
+    lr: AdaptiveLRState
+    obs_stats: RunningStats
+    buffer: BufferState
+    env_state: Any
+    key: jax.Array
+    hyper: SACHyperparams
+    counters: Counters
+
+    @property
+    def policy_params(self) -> PolicyParams:
+        return PolicyParams(actor=self.actor_params, obs_stats=self.obs_stats)
+
+
+@dataclasses.dataclass(frozen=True)
+class SAC:
+    """The functions `make_sac` returns."""
+
+    config: SACConfig
+    init: Callable[[jax.Array], SACState]
+    prefill: Callable[[SACState], SACState]
+    train_iteration: Callable[[SACState], tuple[SACState, dict]]
+    policy: Callable[..., jax.Array]
+
+
+def make_sac(config: SACConfig, env) -> SAC:
+    """Builds SAC for `env` (an auto-resetting env with brax's interface)."""
+    cfg = config.validate()
+    action_size = env.action_size
+    obs_size = env.observation_size
+    actor = GaussianActor(hidden=cfg.hidden, action_size=action_size)
+    critic = TwinCritic(hidden=cfg.hidden)
+    actor_opt = optax.inject_hyperparams(optax.adam)(learning_rate=cfg.actor_lr)
+    critic_opt = optax.inject_hyperparams(optax.adam)(learning_rate=cfg.critic_lr)
+    alpha_opt = optax.inject_hyperparams(optax.adam)(learning_rate=cfg.alpha_lr)
+    target_entropy = -float(action_size) if cfg.target_entropy is None else cfg.target_entropy
+    reset_batch = jax.vmap(env.reset)
+    step_batch = jax.vmap(env.step)
+
+    def observe(stats, obs):
+        return normalize(stats if cfg.normalize_obs else None, obs)
+
+    def policy(params: PolicyParams, obs, key, deterministic: bool = False):
+        mean, log_std = actor.apply(params.actor, observe(params.obs_stats, obs))
+        if deterministic:
+            return jnp.tanh(mean)
+        return tanh_gaussian_sample(mean, log_std, key)[0]
+
+    def init(key) -> SACState:
+        k_actor, k_critic, k_env, key = jax.random.split(key, 4)
+        dummy_obs = jnp.zeros((1, obs_size))
+        dummy_action = jnp.zeros((1, action_size))
+        actor_params = actor.init(k_actor, dummy_obs)
+        critic_params = critic.init(k_critic, dummy_obs, dummy_action)
+        log_alpha = jnp.log(jnp.asarray(cfg.init_alpha, jnp.float32))
+        example = Transition(
+            obs=jnp.zeros(obs_size),
+            action=jnp.zeros(action_size),
+            reward=jnp.zeros(()),
+            next_obs=jnp.zeros(obs_size),
+            terminated=jnp.zeros((), bool),
+            truncated=jnp.zeros((), bool),
+        )
+        return SACState(
+            actor_params=actor_params,
+            critic_params=critic_params,
+            target_critic_params=critic_params,
+            log_alpha=log_alpha,
+            actor_opt_state=actor_opt.init(actor_params),
+            critic_opt_state=critic_opt.init(critic_params),
+            alpha_opt_state=alpha_opt.init(log_alpha),
+            lr=adaptive_lr_init(),
+            obs_stats=stats_init(obs_size),
+            buffer=buffer_init(cfg.buffer_size, example),
+            env_state=reset_batch(jax.random.split(k_env, cfg.num_envs)),
+            key=key,
+            hyper=SACHyperparams(
+                actor_lr=jnp.asarray(cfg.actor_lr, jnp.float32),
+                gamma=jnp.asarray(cfg.gamma, jnp.float32),
+                tau=jnp.asarray(cfg.tau, jnp.float32),
+                target_entropy=jnp.asarray(target_entropy, jnp.float32),
+            ),
+            counters=counters_init(),
+        )
+
+    def env_step(state: SACState, action) -> tuple[SACState, dict]:
+        env_state = state.env_state
+        nxt = step_batch(env_state, action)
+        transition = Transition(
+            obs=env_state.obs,
+            action=action,
+            reward=nxt.reward,
+            next_obs=nxt.info["final_obs"],
+            terminated=nxt.terminated,
+            truncated=nxt.truncated,
+        )
+        stats = stats_update(state.obs_stats, env_state.obs) if cfg.normalize_obs else state.obs_stats
+        counters = state.counters.replace(
+            env_steps=state.counters.env_steps + cfg.num_envs,
+            episodes=state.counters.episodes + nxt.done.sum().astype(jnp.int32),
+        )
+        state = state.replace(
+            env_state=nxt,
+            buffer=buffer_add(state.buffer, transition),
+            obs_stats=stats,
+            counters=counters,
+        )
+        return state, step_statistics(nxt)
+
+    def prefill(state: SACState) -> SACState:
+        steps = math.ceil(cfg.learning_starts / cfg.num_envs)
+
+        def body(state, key):
+            action = jax.random.uniform(key, (cfg.num_envs, action_size), minval=-1, maxval=1)
+            return env_step(state, action)[0], None
+
+        key, sub = jax.random.split(state.key)
+        state, _ = jax.lax.scan(body, state.replace(key=key), jax.random.split(sub, steps))
+        return state
+
+    def critic_loss_fn(critic_params, state: SACState, batch: Transition, key):
+        alpha = jnp.exp(state.log_alpha)
+        obs = observe(state.obs_stats, batch.obs)
+        next_obs = observe(state.obs_stats, batch.next_obs)
+        mean, log_std = actor.apply(state.actor_params, next_obs)
+        next_action, next_log_prob = tanh_gaussian_sample(mean, log_std, key)
+        next_q = critic.apply(state.target_critic_params, next_obs, next_action).min(0)
+        target = losses.soft_td_target(
+            batch.reward, batch.terminated, next_q, next_log_prob, state.hyper.gamma, alpha
+        )
+        q = critic.apply(critic_params, obs, batch.action)
+        return losses.critic_loss(q, target), {"q": q.mean(), "target": target.mean()}
+
+    def actor_loss_fn(actor_params, state: SACState, obs, key):
+        alpha = jnp.exp(state.log_alpha)
+        mean, log_std = actor.apply(actor_params, obs)
+        action, log_prob = tanh_gaussian_sample(mean, log_std, key)
+        q = critic.apply(state.critic_params, obs, action).min(0)
+        return losses.actor_loss(q, log_prob, alpha), log_prob
+
+    def alpha_loss_fn(log_alpha, log_prob, target_entropy):
+        return losses.temperature_loss(log_alpha, log_prob, target_entropy), None
+
+    def update(state: SACState, key) -> tuple[SACState, dict]:
+        k_batch, k_critic, k_actor = jax.random.split(key, 3)
+        batch = buffer_sample(state.buffer, k_batch, cfg.batch_size)
+        c_loss, c_aux, critic_params, critic_opt_state = gradient_step(
+            critic_loss_fn, state.critic_params, state.critic_opt_state, critic_opt,
+            state, batch, k_critic,
+        )  # fmt: skip
+        state = state.replace(critic_params=critic_params, critic_opt_state=critic_opt_state)
+        obs = observe(state.obs_stats, batch.obs)
+        a_loss, log_prob, actor_params, actor_opt_state = gradient_step(
+            actor_loss_fn, state.actor_params, state.actor_opt_state, actor_opt, state, obs, k_actor
+        )
+        log_alpha, alpha_opt_state = state.log_alpha, state.alpha_opt_state
+        if cfg.learn_alpha:
+            _, _, log_alpha, alpha_opt_state = gradient_step(
+                alpha_loss_fn, log_alpha, alpha_opt_state, alpha_opt, log_prob,
+                state.hyper.target_entropy,
+            )  # fmt: skip
+        state = state.replace(
+            actor_params=actor_params,
+            actor_opt_state=actor_opt_state,
+            log_alpha=log_alpha,
+            alpha_opt_state=alpha_opt_state,
+            target_critic_params=losses.polyak(
+                state.target_critic_params, critic_params, state.hyper.tau
+            ),
+        )
+        metrics = {
+            "loss/critic": c_loss,
+            "loss/actor": a_loss,
+            "alpha": jnp.exp(log_alpha),
+            "entropy": -log_prob.mean(),
+            "q_mean": c_aux["q"],
+        }
+        return state, metrics
+
+    def train_step(state: SACState, _) -> tuple[SACState, tuple[dict, dict]]:
+        key, k_act, k_update = jax.random.split(state.key, 3)
+        action = policy(state.policy_params, state.env_state.obs, k_act)
+        state, step_stats = env_step(state.replace(key=key), action)
+        keys = jax.random.split(k_update, cfg.grad_updates_per_step)
+        state, update_metrics = jax.lax.scan(update, state, keys)
+        return state, (step_stats, update_metrics)
+
+    def train_iteration(state: SACState) -> tuple[SACState, dict]:
+        state, (step_stats, update_metrics) = jax.lax.scan(
+            train_step, state, None, length=cfg.steps_per_iteration
+        )
+        metrics = {k: v.mean() for k, v in update_metrics.items()}
+        metrics.update(summarise_steps(step_stats))
+        lr = state.lr
+        actor_opt_state = state.actor_opt_state
+        if cfg.adaptive_lr:
+            lr = adaptive_lr_update(cfg.adaptive_lr_config, lr, metrics["loss/actor"])
+            hyperparams = {
+                **actor_opt_state.hyperparams,
+                "learning_rate": state.hyper.actor_lr * lr.multiplier,
+            }
+            actor_opt_state = actor_opt_state._replace(hyperparams=hyperparams)
+        counters = state.counters.replace(
+            iteration=state.counters.iteration + 1,
+            grad_steps=state.counters.grad_steps
+            + cfg.steps_per_iteration * cfg.grad_updates_per_step,
+        )
+        state = state.replace(lr=lr, actor_opt_state=actor_opt_state, counters=counters)
+        metrics.update(
+            {
+                "lr_multiplier": lr.multiplier,
+                "actor_lr": actor_opt_state.hyperparams["learning_rate"],
+                "env_steps": counters.env_steps,
+                "episodes": counters.episodes,
+                "grad_steps": counters.grad_steps,
+                "iteration": counters.iteration,
+            }
+        )
+        finite = {
+            "actor parameters": all_finite(state.actor_params),
+            "critic parameters": all_finite(state.critic_params),
+            "critic loss": jnp.isfinite(metrics["loss/critic"]),
+            "actor loss": jnp.isfinite(metrics["loss/actor"]),
+            "temperature": jnp.isfinite(state.log_alpha),
+        }
+        metrics.update({f"finite/{k}": v for k, v in finite.items()})
+        return state, metrics
+
+    return SAC(
+        config=cfg, init=init, prefill=prefill, train_iteration=train_iteration, policy=policy
+    )

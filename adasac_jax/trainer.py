@@ -1,0 +1,302 @@
+"""The training driver behind train.py: config, run directory, loop, checkpoints, evaluation."""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+import json
+import os
+import pathlib
+import time
+from typing import Literal
+
+import flax.serialization
+import jax
+import numpy as np
+from tqdm import tqdm
+
+import envs
+from adasac_jax.algorithms import PRESETS, switches
+from adasac_jax.checkpoint import Checkpointer, CheckpointError
+from adasac_jax.evaluation import make_evaluator, summarise
+from adasac_jax.sac import SACConfig, make_sac
+
+TRAIN_FIELDS = tuple(PRESETS["cpu"])
+EVAL_SEED_OFFSET = 1_000_003  # evaluation keys come from seeds no training run derives
+
+
+class TrainingDiverged(RuntimeError):
+    """A loss or parameter became NaN or Inf."""
+
+
+@dataclasses.dataclass
+class TrainArgs:
+    """Train SAC or improved SAC on an MJX navigation scene.
+
+    Unset training fields take the preset's value (see adasac_jax/algorithms.py).
+    """
+
+    algo: str = "improved_sac"
+    """sac, improved_sac, sac_ar (adaptive reward only) or sac_alr (adaptive learning rate only)."""
+    scene: str = "dynamic"
+    """static, dynamic, dense or empty."""
+    preset: Literal["auto", "cpu", "paper", "gpu"] = "auto"
+    """auto picks gpu when JAX sees a GPU and cpu otherwise; paper is Table 1 of the paper."""
+    seed: int = 0
+    """Seed of the networks, the layouts and the exploration."""
+    num_envs: int | None = None
+    """Parallel envs stepped together."""
+    total_episodes: int | None = None
+    """Training budget in completed episodes (counted over all envs), as the paper counts."""
+    total_env_steps: int | None = None
+    """Training budget in env steps; with both budgets set, the first reached stops training."""
+    batch_size: int | None = None
+    """Transitions per gradient update."""
+    buffer_size: int | None = None
+    """Replay buffer capacity in transitions."""
+    grad_updates_per_step: int | None = None
+    """Gradient updates after each batched env step."""
+    steps_per_iteration: int | None = None
+    """Batched env steps per iteration (one jitted call, one log line)."""
+    learning_starts: int | None = None
+    """Random-action transitions stored before the first update."""
+    actor_lr: float | None = None
+    """Initial policy learning rate eta_0."""
+    critic_lr: float | None = None
+    alpha_lr: float | None = None
+    """Temperature learning rate (when the temperature is learned)."""
+    gamma: float | None = None
+    tau: float | None = None
+    """Polyak factor of the target critics."""
+    init_alpha: float | None = None
+    """Initial (or, with learn_alpha off, fixed) temperature beta."""
+    learn_alpha: bool | None = None
+    """Learn the temperature toward entropy -action_size; off keeps beta fixed."""
+    hidden: tuple[int, ...] | None = None
+    """Hidden layer sizes of actor and critics."""
+    normalize_obs: bool = True
+    """Normalise observations with running statistics."""
+    eval_episodes: int = 100
+    """Deterministic test episodes at the end, on fresh layouts never used in training."""
+    checkpoint_every: int = 20
+    """Iterations between checkpoints (one is always written at the end)."""
+    checkpoint_buffer: bool = True
+    """Keep the replay buffer in checkpoints (needed for an exact resume)."""
+    out: str = "runs"
+    """Parent folder of run directories."""
+    name: str | None = None
+    """Run directory name (default: <algo>_<scene>_s<seed>)."""
+    resume: str | None = None
+    """Run directory to continue from its latest checkpoint (its saved config is used)."""
+    progress: bool = True
+    """Show a progress bar."""
+
+
+def resolve(args: TrainArgs) -> dict:
+    """Preset values overridden by the flags that were set; validated, nothing written."""
+    switches(args.algo)
+    envs.default_config(args.scene)
+    preset = args.preset
+    if preset == "auto":
+        preset = "gpu" if jax.default_backend() == "gpu" else "cpu"
+    if preset not in PRESETS:
+        raise ValueError(f"unknown preset {preset!r}; choose one of auto, {', '.join(PRESETS)}")
+    cfg = dict(PRESETS[preset])
+    for key in TRAIN_FIELDS:
+        value = getattr(args, key)
+        if value is not None:
+            cfg[key] = value
+    cfg.update(
+        algo=args.algo,
+        scene=args.scene,
+        preset=preset,
+        seed=args.seed,
+        normalize_obs=args.normalize_obs,
+        eval_episodes=args.eval_episodes,
+        checkpoint_every=args.checkpoint_every,
+        checkpoint_buffer=args.checkpoint_buffer,
+    )
+    cfg["hidden"] = tuple(cfg["hidden"])
+    validate(cfg)
+    return cfg
+
+
+def validate(cfg: dict) -> None:
+    if cfg["total_episodes"] is None and cfg["total_env_steps"] is None:
+        raise ValueError("set a budget: total_episodes or total_env_steps")
+    for key in ("total_episodes", "total_env_steps"):
+        if cfg[key] is not None and cfg[key] < 1:
+            raise ValueError(f"{key} must be positive, got {cfg[key]}")
+    for key in ("eval_episodes", "checkpoint_every"):
+        if cfg[key] < 1:
+            raise ValueError(f"{key} must be positive, got {cfg[key]}")
+    sac_config(cfg)
+    scene_config(cfg)
+
+
+def sac_config(cfg: dict) -> SACConfig:
+    fields = {f.name for f in dataclasses.fields(SACConfig)}
+    values = {k: v for k, v in cfg.items() if k in fields}
+    return SACConfig(adaptive_lr=switches(cfg["algo"]).adaptive_lr, **values).validate()
+
+
+def scene_config(cfg: dict) -> envs.SceneConfig:
+    scene = envs.default_config(cfg["scene"])
+    weighting = "adaptive" if switches(cfg["algo"]).adaptive_reward else "fixed"
+    return scene.replace(reward=dataclasses.replace(scene.reward, weighting=weighting)).validate()
+
+
+def budget_reached(cfg: dict, counters) -> bool:
+    episodes, steps = int(counters.episodes), int(counters.env_steps)
+    if cfg["total_episodes"] is not None and episodes >= cfg["total_episodes"]:
+        return True
+    return cfg["total_env_steps"] is not None and steps >= cfg["total_env_steps"]
+
+
+def _atomic_write(path: pathlib.Path, data: bytes) -> None:
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_bytes(data)
+    os.replace(tmp, path)
+
+
+def _read_metrics(path: pathlib.Path, up_to_iteration: int) -> list[dict]:
+    if not path.exists():
+        return []
+    rows = []
+    for line in path.read_text().splitlines():
+        try:
+            row = json.loads(line)
+        except json.JSONDecodeError:  # a line cut by a kill
+            continue
+        if row["iteration"] <= up_to_iteration:
+            rows.append(row)
+    return rows
+
+
+def open_run(args: TrainArgs) -> tuple[pathlib.Path, dict, bool]:
+    """Returns (run_dir, resolved config, resuming); creates the directory for a new run."""
+    if args.resume is not None:
+        run_dir = pathlib.Path(args.resume)
+        config_path = run_dir / "config.json"
+        if not config_path.exists():
+            raise CheckpointError(f"no run to resume at {run_dir} (missing {config_path.name})")
+        try:
+            cfg = json.loads(config_path.read_text())
+        except json.JSONDecodeError as err:
+            raise CheckpointError(f"{config_path} is corrupt ({err.msg})") from err
+        cfg["hidden"] = tuple(cfg["hidden"])
+        for key in ("total_episodes", "total_env_steps"):  # a resume may extend the budget
+            if getattr(args, key) is not None:
+                cfg[key] = getattr(args, key)
+        validate(cfg)
+        return run_dir, cfg, True
+    cfg = resolve(args)
+    run_dir = pathlib.Path(args.out) / (args.name or f"{cfg['algo']}_{cfg['scene']}_s{cfg['seed']}")
+    if run_dir.exists():
+        raise FileExistsError(
+            f"run directory {run_dir} already exists; pass --resume {run_dir} or another --name"
+        )
+    run_dir.mkdir(parents=True)
+    _atomic_write(run_dir / "config.json", json.dumps(cfg, indent=2).encode())
+    return run_dir, cfg, False
+
+
+def train(args: TrainArgs) -> dict:
+    """Runs (or resumes) training and the final evaluation; returns the final summary."""
+    run_dir, cfg, resuming = open_run(args)
+    scene = scene_config(cfg)
+    sac, init, prefill, iterate = _compiled(json.dumps(_program_key(cfg), sort_keys=True))
+    checkpointer = Checkpointer(run_dir, with_buffer=cfg["checkpoint_buffer"])
+    metrics_path = run_dir / "metrics.jsonl"
+    state = init(jax.random.PRNGKey(cfg["seed"]))
+    wall_offset = 0.0
+    if resuming and checkpointer.latest_step() is not None:
+        state, had_buffer = checkpointer.restore(state)
+        if not had_buffer:
+            state = prefill(state)
+        rows = _read_metrics(metrics_path, int(state.counters.iteration))
+        wall_offset = rows[-1]["wall_time"] if rows else 0.0
+        _atomic_write(metrics_path, "".join(json.dumps(r) + "\n" for r in rows).encode())
+    else:
+        metrics_path.unlink(missing_ok=True)
+        state = prefill(state)
+
+    start = time.perf_counter() - wall_offset
+    total = cfg["total_env_steps"] or cfg["total_episodes"]
+    unit = "env_steps" if cfg["total_env_steps"] else "episodes"
+    bar = tqdm(total=total, unit=unit.replace("_", " "), disable=not args.progress, smoothing=0.1)
+    bar.update(min(int(getattr(state.counters, unit)), total))
+    with metrics_path.open("a") as log:
+        while not budget_reached(cfg, state.counters):
+            before = int(state.counters.env_steps)
+            tic = time.perf_counter()
+            state, metrics = iterate(state)
+            metrics = {k: np.asarray(v).item() for k, v in jax.device_get(metrics).items()}
+            bad = [k.split("/", 1)[1] for k, v in metrics.items() if k.startswith("finite/") and not v]
+            if bad:
+                raise TrainingDiverged(
+                    f"non-finite {', '.join(bad)} at iteration {metrics['iteration']}; "
+                    f"the last good checkpoint in {checkpointer.directory} is kept"
+                )
+            row = {k: v for k, v in metrics.items() if not k.startswith("finite/")}
+            row["wall_time"] = time.perf_counter() - start
+            row["env_steps_per_s"] = (row["env_steps"] - before) / (time.perf_counter() - tic)
+            log.write(json.dumps(row) + "\n")
+            log.flush()
+            bar.update(min(int(row[unit]), total) - bar.n)
+            bar.set_postfix(
+                success=f"{row['episode/success']:.2f}",
+                ret=f"{row['episode/return']:.1f}",
+                sps=f"{row['env_steps_per_s']:.0f}",
+                refresh=False,
+            )
+            if row["iteration"] % cfg["checkpoint_every"] == 0:
+                checkpointer.save(row["iteration"], state)
+    bar.close()
+    iteration = int(state.counters.iteration)
+    if checkpointer.latest_step() != iteration:
+        checkpointer.save(iteration, state)
+    checkpointer.close()
+    _atomic_write(run_dir / "policy.msgpack", flax.serialization.to_bytes(state.policy_params))
+
+    summary = evaluate_policy(sac.policy, state.policy_params, scene, cfg)
+    summary.update(
+        env_steps=int(state.counters.env_steps),
+        episodes=int(state.counters.episodes),
+        iterations=iteration,
+        wall_time=time.perf_counter() - start,
+    )
+    _atomic_write(run_dir / "final.json", json.dumps(summary, indent=2).encode())
+    return summary
+
+
+_NOT_IN_PROGRAM = ("total_episodes", "total_env_steps", "eval_episodes", "checkpoint_every",
+                   "checkpoint_buffer")  # fmt: skip
+
+
+def _program_key(cfg: dict) -> dict:
+    return {k: v for k, v in cfg.items() if k not in _NOT_IN_PROGRAM}
+
+
+@functools.lru_cache(maxsize=8)
+def _compiled(program_key: str):
+    """The jitted functions of one training program, shared by runs of the same config in a
+    process (a resumed run or a notebook's second run does not compile again)."""
+    cfg = json.loads(program_key)
+    cfg["hidden"] = tuple(cfg["hidden"])
+    sac = make_sac(sac_config(cfg), envs.AutoReset(envs.NavEnv(scene_config(cfg))))
+    init = jax.jit(sac.init)
+    prefill = jax.jit(sac.prefill, donate_argnums=0)
+    iterate = jax.jit(sac.train_iteration, donate_argnums=0)
+    return sac, init, prefill, iterate
+
+
+@functools.lru_cache(maxsize=8)
+def _compiled_evaluator(policy, scene: envs.SceneConfig, episodes: int):
+    return jax.jit(make_evaluator(envs.NavEnv(scene), policy, episodes))
+
+
+def evaluate_policy(policy, params, scene: envs.SceneConfig, cfg: dict) -> dict:
+    evaluate = _compiled_evaluator(policy, scene, cfg["eval_episodes"])
+    key = jax.random.PRNGKey(cfg["seed"] + EVAL_SEED_OFFSET)
+    return {"eval": summarise(jax.device_get(evaluate(params, key)))}

@@ -1,0 +1,181 @@
+"""train.py end to end on the MJX env: every algorithm name, resume, kill, divergence, bad input.
+
+Each distinct config compiles the whole MJX training loop once (about a minute on two CPU
+cores); runs of the same config in this process share the compiled program.
+"""
+
+import json
+import os
+import pathlib
+import signal
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+
+from adasac_jax.trainer import TrainArgs, TrainingDiverged, train
+
+ROOT = pathlib.Path(__file__).resolve().parents[1]
+TINY = dict(
+    scene="empty", preset="cpu", num_envs=8, batch_size=64, buffer_size=5_000, hidden=(32, 32),
+    grad_updates_per_step=1, steps_per_iteration=10, learning_starts=160, eval_episodes=8,
+    progress=False,
+)  # fmt: skip
+
+
+def rows(run_dir):
+    return [json.loads(line) for line in (run_dir / "metrics.jsonl").read_text().splitlines()]
+
+
+@pytest.fixture(scope="module")
+def out(tmp_path_factory):
+    return tmp_path_factory.mktemp("runs")
+
+
+@pytest.mark.parametrize("algo", ["sac", "sac_alr"])
+def test_short_run_logs_checkpoints_and_stays_finite(out, algo):
+    args = TrainArgs(algo=algo, total_env_steps=480, out=str(out), checkpoint_every=2, **TINY)
+    summary = train(args)
+    run = out / f"{algo}_empty_s0"
+    log = rows(run)
+    assert [r["iteration"] for r in log] == list(range(1, len(log) + 1)) and len(log) == 4
+    for key in ("loss/critic", "loss/actor", "alpha", "lr_multiplier", "weight/w1", "env_steps"):
+        assert all(np.isfinite(r[key]) for r in log), key
+    if algo == "sac":
+        assert all(r["lr_multiplier"] == 1.0 for r in log)
+        assert all(r["weight/w1"] == pytest.approx(0.5) for r in log)  # fixed weighting
+    else:
+        assert any(r["lr_multiplier"] != 1.0 for r in log)
+    assert sorted(p.name for p in (run / "checkpoints").iterdir() if p.name.isdigit()) == ["2", "4"]
+    assert (run / "policy.msgpack").exists()
+    final = json.loads((run / "final.json").read_text())
+    assert final == json.loads(json.dumps(summary))
+    assert final["eval"]["episodes"]["value"] == 8
+    rates = sum(final["eval"][f"{k}_rate"]["value"] for k in ("success", "collision", "timeout"))
+    assert rates == pytest.approx(1.0)
+    config = json.loads((run / "config.json").read_text())
+    assert config["algo"] == algo and config["num_envs"] == 8
+
+
+def test_resume_equals_uninterrupted_run(out):
+    common = dict(algo="improved_sac", out=str(out), checkpoint_every=3, **TINY)
+    train(TrainArgs(total_env_steps=640, name="whole", **common))  # 160 prefill + 6 x 80
+    train(TrainArgs(total_env_steps=400, name="split", **common))  # 3 iterations
+    train(TrainArgs(resume=str(out / "split"), total_env_steps=640, progress=False))
+    whole, split = rows(out / "whole"), rows(out / "split")
+    assert len(whole) == len(split) == 6
+    drop = ("wall_time", "env_steps_per_s")
+    for a, b in zip(whole, split, strict=True):
+        assert {k: v for k, v in a.items() if k not in drop} == {
+            k: v for k, v in b.items() if k not in drop
+        }
+    assert any(r["weight/w1"] != 0.5 for r in whole)  # improved_sac: adaptive weighting
+    assert (out / "whole" / "policy.msgpack").read_bytes() == (
+        out / "split" / "policy.msgpack"
+    ).read_bytes()
+
+
+def test_sigkill_during_training_resumes(out):
+    run = out / "killed"
+    cmd = [sys.executable, str(ROOT / "train.py"), "--algo", "sac_ar", "--out", str(out),
+           "--name", "killed", "--checkpoint-every", "1", "--total-env-steps", "100000"]  # fmt: skip
+    for key, value in TINY.items():
+        flag = "--" + key.replace("_", "-")
+        if isinstance(value, bool):
+            cmd.append(flag if value else flag.replace("--", "--no-", 1))
+        elif isinstance(value, tuple):
+            cmd += [flag, *map(str, value)]
+        else:
+            cmd += [flag, str(value)]
+    env = {**os.environ, "JAX_PLATFORMS": "cpu"}
+    proc = subprocess.Popen(cmd, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    deadline = time.time() + 600
+    while time.time() < deadline:
+        done = [p for p in (run / "checkpoints").glob("*") if p.name.isdigit()] if run.exists() else []
+        if len(done) >= 2:
+            break
+        time.sleep(0.5)
+    proc.send_signal(signal.SIGKILL)
+    proc.wait()
+    assert len(done) >= 2, "no checkpoint appeared"
+    killed_at = max(int(p.name) for p in (run / "checkpoints").glob("*") if p.name.isdigit())
+    resume = [sys.executable, str(ROOT / "train.py"), "--resume", str(run),
+              "--total-env-steps", str(160 + (killed_at + 2) * 80), "--no-progress"]  # fmt: skip
+    result = subprocess.run(resume, env=env, capture_output=True, text=True, timeout=600)
+    assert result.returncode == 0, result.stderr[-2000:]
+    log = rows(run)
+    iterations = [r["iteration"] for r in log]
+    assert iterations == list(range(1, len(log) + 1)) and iterations[-1] >= killed_at + 2
+    assert (run / "final.json").exists()
+
+
+def test_divergence_stops_with_named_quantity_and_keeps_checkpoint(out):
+    args = TrainArgs(
+        algo="sac", total_env_steps=4000, out=str(out), name="diverge", checkpoint_every=1,
+        **{**TINY, "hidden": (32, 32)}, actor_lr=1e30, critic_lr=1e30,
+    )  # fmt: skip
+    with pytest.raises(TrainingDiverged, match=r"non-finite .* at iteration \d+") as err:
+        train(args)
+    diverged_at = int(str(err.value).split("at iteration ")[1].split(";")[0])
+    saved = [int(p.name) for p in (out / "diverge" / "checkpoints").glob("*") if p.name.isdigit()]
+    assert all(step < diverged_at for step in saved)  # the bad state was never saved
+    assert "parameters" in str(err.value) or "loss" in str(err.value)
+
+
+def run_cli(*argv, cwd):
+    return subprocess.run(
+        [sys.executable, str(ROOT / "train.py"), *argv, "--no-progress"],
+        capture_output=True, text=True, cwd=cwd, env={**os.environ, "JAX_PLATFORMS": "cpu"},
+        timeout=300,
+    )  # fmt: skip
+
+
+@pytest.mark.parametrize(
+    "argv, message",
+    [
+        (["--algo", "dqn"], "unknown algorithm 'dqn'"),
+        (["--scene", "moon"], "unknown scene 'moon'"),
+        (["--num-envs", "-4"], "num_envs must be positive, got -4"),
+        (["--actor-lr", "0"], "actor_lr must be > 0, got 0.0"),
+        (["--batch-size", "512", "--buffer-size", "256"], "batch_size=512 is larger than buffer_size=256"),
+        (["--resume", "nowhere"], "no run to resume at nowhere"),
+    ],
+)
+def test_bad_input_one_line_error(tmp_path, argv, message):
+    result = run_cli(*argv, "--out", str(tmp_path), cwd=tmp_path)
+    assert result.returncode == 2
+    assert message in result.stderr
+    assert "Traceback" not in result.stderr
+    assert list(tmp_path.iterdir()) == []  # nothing written
+
+
+def test_existing_run_and_corrupt_checkpoint_untouched(out, tmp_path):
+    run = out / "sac_empty_s0"  # finished by the short-run test above
+    if not run.exists():
+        pytest.skip("needs the short run of this module")
+    before = {p: p.read_bytes() for p in run.rglob("*") if p.is_file()}
+    result = run_cli("--algo", "sac", "--scene", "empty", "--out", str(out), cwd=tmp_path)
+    assert result.returncode == 2 and "already exists" in result.stderr
+    assert {p: p.read_bytes() for p in run.rglob("*") if p.is_file()} == before
+
+    broken = tmp_path / "broken"
+    broken.mkdir()
+    (broken / "config.json").write_text("{not json")
+    result = run_cli("--resume", str(broken), cwd=tmp_path)
+    assert result.returncode == 2 and "corrupt" in result.stderr and "Traceback" not in result.stderr
+    assert (broken / "config.json").read_text() == "{not json"
+
+    damaged = tmp_path / "damaged"
+    import shutil
+
+    shutil.copytree(run, damaged)
+    step_dir = max((p for p in (damaged / "checkpoints").iterdir() if p.name.isdigit()),
+                   key=lambda p: int(p.name))  # fmt: skip
+    for f in (step_dir / "state").rglob("*"):
+        if f.is_file() and f.stat().st_size > 100:
+            f.write_bytes(f.read_bytes()[:50])
+    result = run_cli("--resume", str(damaged), cwd=tmp_path)
+    assert result.returncode == 2 and "corrupt" in result.stderr, result.stderr[-1500:]
+    assert "Traceback" not in result.stderr
