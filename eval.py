@@ -11,8 +11,8 @@ import tyro
 
 import envs
 from adasac_jax.checkpoint import CheckpointError
-from adasac_jax.trainer import evaluate_policy, sac_config, scene_config
 from adasac_jax.sac import make_sac
+from adasac_jax.trainer import evaluate_policy, sac_config, scene_config
 
 
 @dataclasses.dataclass
@@ -32,7 +32,9 @@ def main() -> int:
     run = pathlib.Path(args.run_dir)
     try:
         if not (run / "config.json").exists() or not (run / "policy.msgpack").exists():
-            raise CheckpointError(f"{run} is not a finished run (config.json or policy.msgpack missing)")
+            raise CheckpointError(
+                f"{run} is not a finished run (config.json or policy.msgpack missing)"
+            )
         cfg = json.loads((run / "config.json").read_text())
         cfg["hidden"] = tuple(cfg["hidden"])
         if args.scene is not None:
@@ -45,7 +47,9 @@ def main() -> int:
         try:
             params = flax.serialization.from_bytes(template, (run / "policy.msgpack").read_bytes())
         except Exception as err:
-            raise CheckpointError(f"{run / 'policy.msgpack'} is corrupt ({type(err).__name__})") from err
+            raise CheckpointError(
+                f"{run / 'policy.msgpack'} is corrupt ({type(err).__name__})"
+            ) from err
         summary = evaluate_policy(sac.policy, params, scene, cfg)
     except (ValueError, CheckpointError) as err:
         print(f"error: {err}", file=sys.stderr)

@@ -1,8 +1,8 @@
 """Train SAC, improved SAC or their ablations on an MJX navigation scene.
 
-    python train.py --algo improved_sac            # CPU preset on a CPU, GPU preset on a GPU
-    python train.py --algo sac --preset paper      # Table 1 of the paper
-    python train.py --resume runs/improved_sac_dynamic_s0
+python train.py --algo improved_sac            # CPU preset on a CPU, GPU preset on a GPU
+python train.py --algo sac --preset paper      # Table 1 of the paper
+python train.py --resume runs/improved_sac_dynamic_s0
 """
 
 import sys

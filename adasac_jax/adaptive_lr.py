@@ -64,7 +64,9 @@ def adaptive_lr_update(
     """Feeds one iteration's mean policy loss; returns the multiplier for the next iteration."""
     first = jnp.isnan(state.prev_loss)
     smoothed = jnp.where(
-        first, iteration_loss, cfg.smoothing * state.prev_loss + (1 - cfg.smoothing) * iteration_loss
+        first,
+        iteration_loss,
+        cfg.smoothing * state.prev_loss + (1 - cfg.smoothing) * iteration_loss,
     )
     multiplier = jnp.where(first, 1.0, loss_ratio_multiplier(cfg, state.prev_loss, smoothed))
     return AdaptiveLRState(prev_loss=smoothed, multiplier=multiplier)

@@ -40,7 +40,9 @@ def buffer_init(capacity: int, example: Transition) -> BufferState:
     """An empty buffer for `capacity` transitions shaped like `example` (one transition)."""
     if capacity < 1:
         raise ValueError(f"buffer capacity must be positive, got {capacity}")
-    data = jax.tree.map(lambda x: jnp.zeros((capacity, *jnp.shape(x)), jnp.asarray(x).dtype), example)
+    data = jax.tree.map(
+        lambda x: jnp.zeros((capacity, *jnp.shape(x)), jnp.asarray(x).dtype), example
+    )
     return BufferState(data=data, cursor=jnp.zeros((), jnp.int32), size=jnp.zeros((), jnp.int32))
 
 

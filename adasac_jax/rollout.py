@@ -7,6 +7,7 @@ import jax.numpy as jnp
 from flax import struct
 
 from envs.wrappers import EPISODE_KEYS
+
 WEIGHT_KEYS = ("weight/w1", "weight/w2", "weight/w3")
 
 
@@ -52,5 +53,9 @@ def summarise_steps(stats: dict[str, jax.Array]) -> dict[str, jax.Array]:
 
 
 def all_finite(tree) -> jax.Array:
-    leaves = [jnp.all(jnp.isfinite(x)) for x in jax.tree.leaves(tree) if jnp.issubdtype(x.dtype, jnp.floating)]
+    leaves = [
+        jnp.all(jnp.isfinite(x))
+        for x in jax.tree.leaves(tree)
+        if jnp.issubdtype(x.dtype, jnp.floating)
+    ]
     return jnp.all(jnp.stack(leaves)) if leaves else jnp.array(True)

@@ -82,7 +82,9 @@ class SACConfig:
                 f"batch_size={self.batch_size} is larger than buffer_size={self.buffer_size}"
             )
         if self.num_envs > self.buffer_size:
-            raise ValueError(f"num_envs={self.num_envs} is larger than buffer_size={self.buffer_size}")
+            raise ValueError(
+                f"num_envs={self.num_envs} is larger than buffer_size={self.buffer_size}"
+            )
         return self
 
 
@@ -209,7 +211,9 @@ def make_sac(config: SACConfig, env) -> SAC:
             terminated=nxt.terminated,
             truncated=nxt.truncated,
         )
-        stats = stats_update(state.obs_stats, env_state.obs) if cfg.normalize_obs else state.obs_stats
+        stats = (
+            stats_update(state.obs_stats, env_state.obs) if cfg.normalize_obs else state.obs_stats
+        )
         counters = state.counters.replace(
             env_steps=state.counters.env_steps + cfg.num_envs,
             episodes=state.counters.episodes + nxt.done.sum().astype(jnp.int32),

@@ -232,7 +232,9 @@ def train(args: TrainArgs) -> dict:
             tic = time.perf_counter()
             state, metrics = iterate(state)
             metrics = {k: np.asarray(v).item() for k, v in jax.device_get(metrics).items()}
-            bad = [k.split("/", 1)[1] for k, v in metrics.items() if k.startswith("finite/") and not v]
+            bad = [
+                k.split("/", 1)[1] for k, v in metrics.items() if k.startswith("finite/") and not v
+            ]
             if bad:
                 raise TrainingDiverged(
                     f"non-finite {', '.join(bad)} at iteration {metrics['iteration']}; "

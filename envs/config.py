@@ -41,7 +41,7 @@ class RewardConfig:
     """
 
     weighting: Weighting = "fixed"
-    """'fixed' uses (w1, w2, w3) below; 'adaptive' moves them with obstacle density and goal proximity."""
+    """'fixed' uses (w1, w2, w3) below; 'adaptive' moves them with density and goal proximity."""
     w1: float = 0.5
     """Fixed weight of the distance term."""
     w2: float = 0.3
@@ -51,7 +51,7 @@ class RewardConfig:
     w1_range: tuple[float, float] = (0.4, 0.55)
     """Adaptive w1 goes from the first value (goal far) to the second (at the goal)."""
     w2_range: tuple[float, float] = (0.2, 0.35)
-    """Adaptive w2 goes from the first value (no obstacle near) to the second (all beams blocked)."""
+    """Adaptive w2 goes from the first value (nothing near) to the second (all beams blocked)."""
     density_radius: float = 1.0
     """A beam shorter than this (metres) counts toward the local obstacle density."""
     proximity_radius: float = 1.5
@@ -175,7 +175,8 @@ class SceneConfig:
         free_half = self.arena_half_size - keep_out
         if self.num_pillars and free_half <= 0:
             raise ValueError(
-                f"pillar_radius={self.pillar_radius} does not fit in arena_half_size={self.arena_half_size}"
+                f"pillar_radius={self.pillar_radius} does not fit in "
+                f"arena_half_size={self.arena_half_size}"
             )
         # Each pillar keeps a disc of radius (pillar_radius + passage / 2) free of other pillars;
         # demand that the discs, with start and goal, fill at most half of the arena.
@@ -199,7 +200,9 @@ class SceneConfig:
         for key in ("w1_range", "w2_range"):
             lo, hi = getattr(r, key)
             if not 0 <= lo <= hi <= 1:
-                raise ValueError(f"reward.{key} must satisfy 0 <= low <= high <= 1, got {(lo, hi)!r}")
+                raise ValueError(
+                    f"reward.{key} must satisfy 0 <= low <= high <= 1, got {(lo, hi)!r}"
+                )
         if r.w1_range[1] + r.w2_range[1] > 1:
             raise ValueError(
                 f"reward.w1_range[1] + reward.w2_range[1] must be <= 1 so that w3 >= 0, got "

@@ -154,9 +154,7 @@ class NavEnv(brax_base.Env):
             data = mjx.step(self.mjx_model, data)
             return data, hit | self._chassis_touches_obstacle(data)
 
-        data, collision = jax.lax.fori_loop(
-            0, cfg.n_substeps, substep, (data, jnp.zeros((), bool))
-        )
+        data, collision = jax.lax.fori_loop(0, cfg.n_substeps, substep, (data, jnp.zeros((), bool)))
 
         rng, k_noise = jax.random.split(info["rng"])
         obs, sensed = self._observe(data, info["goal_xy"], action, k_noise)

@@ -50,7 +50,10 @@ class AutoReset(brax_base.Wrapper):
             "timeout": nxt.metrics["timeout"],
             "path_length": nxt.metrics["path_length"],
         }
-        metrics = {**nxt.metrics, **{f"episode/{k}": jnp.where(done, v, 0.0) for k, v in episode.items()}}
+        metrics = {
+            **nxt.metrics,
+            **{f"episode/{k}": jnp.where(done, v, 0.0) for k, v in episode.items()},
+        }
         info = jax.tree.map(pick, fresh.info, stepped.info)
         info["final_obs"] = nxt.obs
         return nxt.replace(

@@ -15,7 +15,9 @@ from envs.nav_env import LIDAR_GEOMGROUP
 def make_layout(cfg, start=(0.0, 0.0), yaw=0.0, goal=(1.5, 1.5), obstacles=None):
     """A hand-built layout; obstacles not given are parked out of the arena."""
     n = cfg.num_obstacles
-    xy = np.stack([cfg.arena_half_size + 1.0 + np.arange(n), np.full(n, cfg.arena_half_size + 1)], -1)
+    xy = np.stack(
+        [cfg.arena_half_size + 1.0 + np.arange(n), np.full(n, cfg.arena_half_size + 1)], -1
+    )
     for i, pos in (obstacles or {}).items():
         xy[i] = pos
     return Layout(
@@ -69,7 +71,9 @@ def test_physics_matches_c_mujoco(env):
 
 def test_lidar_matches_mj_ray_and_geometry(env, jit_reset_to):
     cfg = env.cfg
-    layout = make_layout(cfg, start=(-0.5, 0.3), yaw=0.0, obstacles={0: (0.5, 0.3), 1: (-0.5, -1.0)})
+    layout = make_layout(
+        cfg, start=(-0.5, 0.3), yaw=0.0, obstacles={0: (0.5, 0.3), 1: (-0.5, -1.0)}
+    )
     state = jit_reset_to(jax.random.key(0), layout)
     ranges = np.asarray(env.lidar(state.pipeline_state))
 
@@ -170,7 +174,9 @@ def test_layouts_are_random_and_feasible():
     layouts = jax.jit(jax.vmap(lambda k: sample_layout(k, cfg)))(
         jax.random.split(jax.random.key(0), 512)
     )
-    start, goal, obst = (np.asarray(x) for x in (layouts.start_xy, layouts.goal_xy, layouts.obstacle_xy))
+    start, goal, obst = (
+        np.asarray(x) for x in (layouts.start_xy, layouts.goal_xy, layouts.obstacle_xy)
+    )
     assert len(np.unique(start.round(4), axis=0)) == 512
     assert len(np.unique(goal.round(4), axis=0)) == 512
     assert np.all(np.linalg.norm(goal - start, axis=-1) >= cfg.min_goal_distance)

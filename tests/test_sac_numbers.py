@@ -33,9 +33,9 @@ def test_critic_actor_temperature_losses():
     target = jnp.array([2.0, 2.0])
     # head 1: 0.5 * mean(1, 0) = 0.25; head 2: 0.5 * mean(1, 4) = 1.25
     assert float(losses.critic_loss(q, target)) == pytest.approx(1.5)
-    assert float(losses.actor_loss(jnp.array([1.0, 3.0]), jnp.array([-1.0, 0.0]), 0.5)) == pytest.approx(
-        (0.5 * -1 - 1 + 0.5 * 0 - 3) / 2
-    )
+    assert float(
+        losses.actor_loss(jnp.array([1.0, 3.0]), jnp.array([-1.0, 0.0]), 0.5)
+    ) == pytest.approx((0.5 * -1 - 1 + 0.5 * 0 - 3) / 2)
     log_alpha = jnp.log(0.2)
     # -log_alpha * mean(log_prob + target_entropy) = -log(0.2) * mean(-3, -4)
     value = losses.temperature_loss(log_alpha, jnp.array([-1.0, -2.0]), -2.0)
@@ -54,7 +54,11 @@ def test_tanh_log_prob_matches_change_of_variables():
     mean, log_std = jnp.array([0.3, -0.5]), jnp.array([-0.2, 0.1])
     u = jnp.array([0.7, -1.9])
     std = np.exp(np.asarray(log_std))
-    gauss = -0.5 * ((np.asarray(u) - np.asarray(mean)) / std) ** 2 - np.log(std) - 0.5 * np.log(2 * np.pi)
+    gauss = (
+        -0.5 * ((np.asarray(u) - np.asarray(mean)) / std) ** 2
+        - np.log(std)
+        - 0.5 * np.log(2 * np.pi)
+    )
     expected = np.sum(gauss - np.log(1 - np.tanh(np.asarray(u)) ** 2))
     assert float(tanh_gaussian_log_prob(mean, log_std, u)) == pytest.approx(expected, rel=1e-5)
     # a sample's log-prob is that of its pre-tanh value

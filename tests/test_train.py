@@ -80,7 +80,8 @@ def test_resume_equals_uninterrupted_run(out):
 def test_sigkill_during_training_resumes(out):
     run = out / "killed"
     cmd = [sys.executable, str(ROOT / "train.py"), "--algo", "sac_ar", "--out", str(out),
-           "--name", "killed", "--checkpoint-every", "1", "--total-env-steps", "100000"]  # fmt: skip
+           "--name", "killed", "--checkpoint-every", "1",
+           "--total-env-steps", "100000"]  # fmt: skip
     for key, value in TINY.items():
         flag = "--" + key.replace("_", "-")
         if isinstance(value, bool):
@@ -93,7 +94,9 @@ def test_sigkill_during_training_resumes(out):
     proc = subprocess.Popen(cmd, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     deadline = time.time() + 600
     while time.time() < deadline:
-        done = [p for p in (run / "checkpoints").glob("*") if p.name.isdigit()] if run.exists() else []
+        done = (
+            [p for p in (run / "checkpoints").glob("*") if p.name.isdigit()] if run.exists() else []
+        )
         if len(done) >= 2:
             break
         time.sleep(0.5)
@@ -139,7 +142,10 @@ def run_cli(*argv, cwd):
         (["--scene", "moon"], "unknown scene 'moon'"),
         (["--num-envs", "-4"], "num_envs must be positive, got -4"),
         (["--actor-lr", "0"], "actor_lr must be > 0, got 0.0"),
-        (["--batch-size", "512", "--buffer-size", "256"], "batch_size=512 is larger than buffer_size=256"),
+        (
+            ["--batch-size", "512", "--buffer-size", "256"],
+            "batch_size=512 is larger than buffer_size=256",
+        ),
         (["--resume", "nowhere"], "no run to resume at nowhere"),
     ],
 )
@@ -164,7 +170,9 @@ def test_existing_run_and_corrupt_checkpoint_untouched(out, tmp_path):
     broken.mkdir()
     (broken / "config.json").write_text("{not json")
     result = run_cli("--resume", str(broken), cwd=tmp_path)
-    assert result.returncode == 2 and "corrupt" in result.stderr and "Traceback" not in result.stderr
+    assert (
+        result.returncode == 2 and "corrupt" in result.stderr and "Traceback" not in result.stderr
+    )
     assert (broken / "config.json").read_text() == "{not json"
 
     damaged = tmp_path / "damaged"
