@@ -63,9 +63,11 @@ class TrainArgs:
     actor_lr: float | None = None
     """Initial policy learning rate eta_0."""
     critic_lr: float | None = None
+    """Learning rate of the twin critics."""
     alpha_lr: float | None = None
     """Temperature learning rate (when the temperature is learned)."""
     gamma: float | None = None
+    """Discount factor (the paper uses 0.95)."""
     tau: float | None = None
     """Polyak factor of the target critics."""
     init_alpha: float | None = None
