@@ -10,9 +10,9 @@ import jax
 import tyro
 
 import envs
+from adasac_jax.algorithms import make_algorithm
 from adasac_jax.checkpoint import CheckpointError
-from adasac_jax.sac import make_sac
-from adasac_jax.trainer import evaluate_policy, sac_config, scene_config
+from adasac_jax.trainer import evaluate_policy, scene_config, validate
 
 
 @dataclasses.dataclass
@@ -41,8 +41,9 @@ def main() -> int:
             cfg["scene"] = args.scene
         cfg["eval_episodes"] = args.episodes
         scene = scene_config(cfg)
-        sac = make_sac(sac_config(cfg), envs.AutoReset(envs.NavEnv(scene)))
-        template = jax.eval_shape(sac.init, jax.random.PRNGKey(0)).policy_params
+        validate(cfg)
+        algo = make_algorithm(cfg["algo"], cfg, envs.AutoReset(envs.NavEnv(scene)))
+        template = jax.eval_shape(algo.init, jax.random.PRNGKey(0)).policy_params
         template = jax.tree.map(lambda x: jax.numpy.zeros(x.shape, x.dtype), template)
         try:
             params = flax.serialization.from_bytes(template, (run / "policy.msgpack").read_bytes())
@@ -50,7 +51,7 @@ def main() -> int:
             raise CheckpointError(
                 f"{run / 'policy.msgpack'} is corrupt ({type(err).__name__})"
             ) from err
-        summary = evaluate_policy(sac.policy, params, scene, cfg)
+        summary = evaluate_policy(algo.policy, params, scene, cfg)
     except (ValueError, CheckpointError) as err:
         print(f"error: {err}", file=sys.stderr)
         return 2

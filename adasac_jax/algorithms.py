@@ -1,4 +1,4 @@
-"""Algorithm names and presets.
+"""Algorithm names, how to build each one, and the presets.
 
 The four SAC variants differ only in two switches:
 
@@ -8,11 +8,18 @@ The four SAC variants differ only in two switches:
 | sac_ar | yes | no |
 | sac_alr | no (fixed) | yes |
 | improved_sac | yes | yes |
+
+`ppo` and `qlearning` are the paper's other baselines (fixed reward weights, fixed rates).
 """
 
 from __future__ import annotations
 
 import dataclasses
+
+from adasac_jax.agent import Algorithm
+from adasac_jax.dqn import DQNConfig, make_dqn
+from adasac_jax.ppo import PPOConfig, make_ppo
+from adasac_jax.sac import SACConfig, make_sac
 
 SAC_VARIANTS = {
     "sac": (False, False),
@@ -20,7 +27,10 @@ SAC_VARIANTS = {
     "sac_alr": (False, True),
     "improved_sac": (True, True),
 }
-ALGORITHMS = tuple(SAC_VARIANTS)
+ALGORITHMS = (*SAC_VARIANTS, "ppo", "qlearning")
+FAMILIES = {**{name: "sac" for name in SAC_VARIANTS}, "ppo": "ppo", "qlearning": "qlearning"}
+CONFIGS = {"sac": SACConfig, "ppo": PPOConfig, "qlearning": DQNConfig}
+FACTORIES = {"sac": make_sac, "ppo": make_ppo, "qlearning": make_dqn}
 
 
 @dataclasses.dataclass(frozen=True)
@@ -29,27 +39,54 @@ class Switches:
     adaptive_lr: bool
 
 
-def switches(algo: str) -> Switches:
-    if algo not in SAC_VARIANTS:
+def family(algo: str) -> str:
+    """ "sac", "ppo" or "qlearning"; a clear error for an unknown name."""
+    if algo not in FAMILIES:
         raise ValueError(f"unknown algorithm {algo!r}; choose one of {', '.join(ALGORITHMS)}")
-    reward, lr = SAC_VARIANTS[algo]
+    return FAMILIES[algo]
+
+
+def switches(algo: str) -> Switches:
+    family(algo)
+    reward, lr = SAC_VARIANTS.get(algo, (False, False))
     return Switches(adaptive_reward=reward, adaptive_lr=lr)
 
 
-# Presets give every training field a value; command-line flags override them.
+def algorithm_config(algo: str, values: dict):
+    """The algorithm's validated config from a dict that may hold other fields too."""
+    cls = CONFIGS[family(algo)]
+    fields = {f.name for f in dataclasses.fields(cls)}
+    kwargs = {k: v for k, v in values.items() if k in fields}
+    if cls is SACConfig:
+        kwargs["adaptive_lr"] = switches(algo).adaptive_lr
+    return cls(**kwargs).validate()
+
+
+def make_algorithm(algo: str, values: dict, env) -> Algorithm:
+    return FACTORIES[family(algo)](algorithm_config(algo, values), env)
+
+
+# Presets give every training field of an algorithm family a value; flags override them.
+# Budgets (total_env_steps / total_episodes) are part of the preset.
 #
 # cpu   : finishes in minutes on two CPU cores (the README states what it reaches).
-# paper : Table 1 of the paper (lr 3e-4, gamma 0.95, beta 0.2 fixed, batch 128, 1000 training
-#         episodes, d_safe 0.5 m). 4 envs and 4 gradient updates per env step keep one update
-#         per transition, as in sequential SAC; an iteration is 25 env steps of the 4 envs, so
-#         the 1000-episode budget spans hundreds of iterations (about one episode each).
-# gpu   : throughput on one GPU: many envs, big batches, several updates per env step.
-PRESETS: dict[str, dict] = {
+# paper : Table 1 of the paper for every algorithm: learning rate 0.01 (Q-learning) and 3e-4
+#         (PPO, SAC, improved SAC), gamma 0.95, SAC's beta 0.2 fixed, batch 128, the same
+#         (256, 256) network, 1000 training episodes (d_safe 0.5 m is the scene default).
+#         4 envs and 4 gradient updates per env step keep one update per transition for the
+#         off-policy methods, as in sequential training; PPO's minibatch is the batch of 128.
+# gpu   : throughput on one GPU: many envs, big batches. Not yet tuned by a sweep: the values
+#         follow Brax's and MuJoCo Playground's defaults for tasks of this size.
+_SHARED = {
+    "cpu": dict(hidden=(256, 256), total_env_steps=200_000, total_episodes=None),
+    "paper": dict(hidden=(256, 256), gamma=0.95, total_env_steps=None, total_episodes=1000),
+    "gpu": dict(hidden=(256, 256), total_env_steps=5_000_000, total_episodes=None),
+}
+_SAC = {
     "cpu": dict(
         num_envs=32,
         batch_size=256,
         buffer_size=200_000,
-        hidden=(256, 256),
         grad_updates_per_step=2,
         steps_per_iteration=25,
         learning_starts=4_000,
@@ -60,32 +97,25 @@ PRESETS: dict[str, dict] = {
         tau=0.005,
         init_alpha=0.2,
         learn_alpha=True,
-        total_env_steps=200_000,
-        total_episodes=None,
     ),
     "paper": dict(
         num_envs=4,
         batch_size=128,
         buffer_size=200_000,
-        hidden=(256, 256),
         grad_updates_per_step=4,
         steps_per_iteration=25,
         learning_starts=2_000,
         actor_lr=3e-4,
         critic_lr=3e-4,
         alpha_lr=3e-4,
-        gamma=0.95,
         tau=0.005,
         init_alpha=0.2,
         learn_alpha=False,
-        total_env_steps=None,
-        total_episodes=1000,
     ),
     "gpu": dict(
         num_envs=2048,
         batch_size=2048,
         buffer_size=2_000_000,
-        hidden=(256, 256),
         grad_updates_per_step=4,
         steps_per_iteration=10,
         learning_starts=40_000,
@@ -96,7 +126,88 @@ PRESETS: dict[str, dict] = {
         tau=0.01,
         init_alpha=0.2,
         learn_alpha=True,
-        total_env_steps=5_000_000,
-        total_episodes=None,
     ),
 }
+_PPO = {
+    "cpu": dict(
+        num_envs=64,
+        steps_per_iteration=32,
+        num_minibatches=8,
+        update_epochs=4,
+        learning_rate=3e-4,
+        gamma=0.99,
+        gae_lambda=0.95,
+        clip_eps=0.2,
+        vf_coef=0.5,
+        ent_coef=0.005,
+        max_grad_norm=0.5,
+        clip_value=True,
+        total_env_steps=1_000_000,
+    ),
+    "paper": dict(
+        num_envs=4,
+        steps_per_iteration=128,
+        num_minibatches=4,
+        update_epochs=10,
+        learning_rate=3e-4,
+        gae_lambda=0.95,
+        clip_eps=0.2,
+        vf_coef=0.5,
+        ent_coef=0.005,
+        max_grad_norm=0.5,
+        clip_value=True,
+    ),
+    "gpu": dict(
+        num_envs=4096,
+        steps_per_iteration=20,
+        num_minibatches=32,
+        update_epochs=4,
+        learning_rate=3e-4,
+        gamma=0.99,
+        gae_lambda=0.95,
+        clip_eps=0.2,
+        vf_coef=0.5,
+        ent_coef=0.005,
+        max_grad_norm=0.5,
+        clip_value=True,
+        total_env_steps=50_000_000,
+    ),
+}
+_QLEARNING = {
+    "cpu": dict(
+        num_envs=32, batch_size=256, buffer_size=200_000, grad_updates_per_step=2,
+        steps_per_iteration=25, learning_starts=4_000, learning_rate=3e-4, gamma=0.99,
+        tau=0.005, eps_start=1.0, eps_end=0.05, eps_decay_steps=100_000, double_q=False,
+        max_grad_norm=10.0,
+    ),
+    "paper": dict(
+        num_envs=4, batch_size=128, buffer_size=200_000, grad_updates_per_step=4,
+        steps_per_iteration=25, learning_starts=2_000, learning_rate=0.01, tau=0.005,
+        eps_start=1.0, eps_end=0.05, eps_decay_steps=50_000, double_q=False, max_grad_norm=10.0,
+    ),
+    "gpu": dict(
+        num_envs=2048, batch_size=2048, buffer_size=2_000_000, grad_updates_per_step=4,
+        steps_per_iteration=10, learning_starts=40_000, learning_rate=3e-4, gamma=0.99,
+        tau=0.01, eps_start=1.0, eps_end=0.05, eps_decay_steps=1_000_000, double_q=False,
+        max_grad_norm=10.0,
+    ),
+}  # fmt: skip
+PRESETS: dict[str, dict[str, dict]] = {
+    preset: {
+        "sac": {**_SHARED[preset], **_SAC[preset]},
+        "ppo": {**_SHARED[preset], **_PPO[preset]},
+        "qlearning": {**_SHARED[preset], **_QLEARNING[preset]},
+    }
+    for preset in _SHARED
+}
+"""PRESETS[preset][family]: every training field of that algorithm family."""
+
+
+def preset_values(preset: str, algo: str) -> dict:
+    if preset not in PRESETS:
+        raise ValueError(f"unknown preset {preset!r}; choose one of auto, {', '.join(PRESETS)}")
+    return dict(PRESETS[preset][family(algo)])
+
+
+TRAIN_FIELDS = tuple(sorted({k for table in PRESETS.values() for v in table.values() for k in v}))
+"""Every field some algorithm's preset sets (the training flags of train.py)."""

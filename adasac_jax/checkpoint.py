@@ -28,12 +28,21 @@ def _abstract(tree) -> dict:
     return jax.tree.map(ocp.utils.to_shape_dtype_struct, _pack(tree))
 
 
+def _has_buffer(state) -> bool:
+    return getattr(state, "buffer", None) is not None
+
+
+def _without_buffer(state):
+    return state.replace(buffer=None) if _has_buffer(state) else state
+
+
 class Checkpointer:
     """Saves and restores one run's training state under `RUN_DIR/checkpoints/<iteration>`.
 
-    The replay buffer is saved beside the rest unless `with_buffer` is False (then a resumed
-    run refills it). Orbax commits a checkpoint only once every file is written, so a process
-    killed mid-save leaves the previous checkpoint as the latest.
+    An off-policy state's replay buffer is saved beside the rest unless `with_buffer` is False
+    (then a resumed run refills it); on-policy states have none. Orbax commits a checkpoint
+    only once every file is written, so a process killed mid-save leaves the previous
+    checkpoint as the latest.
     """
 
     def __init__(self, run_dir: str | pathlib.Path, max_to_keep: int = 3, with_buffer: bool = True):
@@ -48,8 +57,8 @@ class Checkpointer:
         return self._manager.latest_step()
 
     def save(self, step: int, state) -> None:
-        items = {"state": ocp.args.StandardSave(_pack(state.replace(buffer=None)))}
-        if self.with_buffer:
+        items = {"state": ocp.args.StandardSave(_pack(_without_buffer(state)))}
+        if self.with_buffer and _has_buffer(state):
             items["buffer"] = ocp.args.StandardSave(_pack(state.buffer))
         self._manager.save(step, args=ocp.args.Composite(**items), force=True)
         self._manager.wait_until_finished()
@@ -62,8 +71,8 @@ class Checkpointer:
         step = self.latest_step() if step is None else step
         if step is None:
             raise CheckpointError(f"no checkpoint found in {self.directory}")
-        items = {"state": ocp.args.StandardRestore(_abstract(template.replace(buffer=None)))}
-        has_buffer = (self.directory / str(step) / "buffer").is_dir()
+        items = {"state": ocp.args.StandardRestore(_abstract(_without_buffer(template)))}
+        has_buffer = _has_buffer(template) and (self.directory / str(step) / "buffer").is_dir()
         if has_buffer:
             items["buffer"] = ocp.args.StandardRestore(_abstract(template.buffer))
         try:
@@ -73,7 +82,9 @@ class Checkpointer:
                 f"checkpoint {self.directory / str(step)} is corrupt or does not match this "
                 f"run ({type(err).__name__})"
             ) from err
-        state = _unpack(template.replace(buffer=None), restored["state"])
+        state = _unpack(_without_buffer(template), restored["state"])
+        if not _has_buffer(template):
+            return state, False
         buffer = _unpack(template.buffer, restored["buffer"]) if has_buffer else template.buffer
         return state.replace(buffer=buffer), has_buffer
 

@@ -54,6 +54,27 @@ class TwinCritic(nn.Module):
         return jnp.stack([q1, q2])
 
 
+class ValueNetwork(nn.Module):
+    """State value V(s) (PPO's critic)."""
+
+    hidden: Sequence[int]
+
+    @nn.compact
+    def __call__(self, obs: jax.Array) -> jax.Array:
+        return MLP((*self.hidden, 1))(obs)[..., 0]
+
+
+class QNetwork(nn.Module):
+    """Q(s, a) of every discrete action; returns shape (..., num_actions)."""
+
+    hidden: Sequence[int]
+    num_actions: int
+
+    @nn.compact
+    def __call__(self, obs: jax.Array) -> jax.Array:
+        return MLP((*self.hidden, self.num_actions))(obs)
+
+
 def tanh_gaussian_sample(
     mean: jax.Array, log_std: jax.Array, key: jax.Array
 ) -> tuple[jax.Array, jax.Array]:
@@ -72,3 +93,15 @@ def tanh_gaussian_log_prob(mean: jax.Array, log_std: jax.Array, u: jax.Array) ->
     gauss = -0.5 * jnp.square((u - mean) / jnp.exp(log_std)) - log_std - 0.5 * jnp.log(2 * jnp.pi)
     correction = 2.0 * (jnp.log(2.0) - u - jax.nn.softplus(-2.0 * u))
     return jnp.sum(gauss - correction, axis=-1)
+
+
+def tanh_gaussian_entropy(mean: jax.Array, log_std: jax.Array, key: jax.Array) -> jax.Array:
+    """One-sample estimate of the entropy of tanh(u), u ~ N(mean, std^2), per batch row.
+
+    H[tanh(u)] = H[u] + E[sum log(1 - tanh(u)^2)]: the Gaussian entropy in closed form plus
+    the log-Jacobian at a reparameterised sample (so it has a gradient), as brax's PPO does.
+    """
+    gauss = jnp.sum(log_std + 0.5 * (1.0 + jnp.log(2 * jnp.pi)), axis=-1)
+    u = mean + jnp.exp(log_std) * jax.random.normal(key, mean.shape)
+    log_det = 2.0 * (jnp.log(2.0) - u - jax.nn.softplus(-2.0 * u))
+    return gauss + jnp.sum(log_det, axis=-1)

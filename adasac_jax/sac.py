@@ -13,8 +13,6 @@ The caller jits them (donating the state) and decides how to loop, log and check
 from __future__ import annotations
 
 import dataclasses
-import math
-from collections.abc import Callable
 from typing import Any
 
 import jax
@@ -29,11 +27,13 @@ from adasac_jax.adaptive_lr import (
     adaptive_lr_init,
     adaptive_lr_update,
 )
-from adasac_jax.buffer import BufferState, Transition, buffer_add, buffer_init, buffer_sample
+from adasac_jax.agent import Algorithm, PolicyParams
+from adasac_jax.buffer import BufferState, Transition, buffer_init, buffer_sample
 from adasac_jax.gradients import gradient_step
 from adasac_jax.networks import GaussianActor, TwinCritic, tanh_gaussian_sample
-from adasac_jax.normalizer import RunningStats, normalize, stats_init, stats_update
-from adasac_jax.rollout import Counters, all_finite, counters_init, step_statistics, summarise_steps
+from adasac_jax.normalizer import RunningStats, normalize, stats_init
+from adasac_jax.offpolicy import example_transition, make_collector, make_prefill
+from adasac_jax.rollout import Counters, all_finite, counters_init, summarise_steps
 
 
 @dataclasses.dataclass(frozen=True)
@@ -100,14 +100,6 @@ class SACHyperparams:
 
 
 @struct.dataclass
-class PolicyParams:
-    """What the policy needs: actor weights and the observation statistics."""
-
-    actor: Any
-    obs_stats: RunningStats | None
-
-
-@struct.dataclass
 class SACState:
     actor_params: Any
     critic_params: Any
@@ -129,18 +121,7 @@ class SACState:
         return PolicyParams(actor=self.actor_params, obs_stats=self.obs_stats)
 
 
-@dataclasses.dataclass(frozen=True)
-class SAC:
-    """The functions `make_sac` returns."""
-
-    config: SACConfig
-    init: Callable[[jax.Array], SACState]
-    prefill: Callable[[SACState], SACState]
-    train_iteration: Callable[[SACState], tuple[SACState, dict]]
-    policy: Callable[..., jax.Array]
-
-
-def make_sac(config: SACConfig, env) -> SAC:
+def make_sac(config: SACConfig, env) -> Algorithm:
     """Builds SAC for `env` (an auto-resetting env with brax's interface)."""
     cfg = config.validate()
     action_size = env.action_size
@@ -152,7 +133,6 @@ def make_sac(config: SACConfig, env) -> SAC:
     alpha_opt = optax.inject_hyperparams(optax.adam)(learning_rate=cfg.alpha_lr)
     target_entropy = -float(action_size) if cfg.target_entropy is None else cfg.target_entropy
     reset_batch = jax.vmap(env.reset)
-    step_batch = jax.vmap(env.step)
 
     def observe(stats, obs):
         return normalize(stats if cfg.normalize_obs else None, obs)
@@ -170,14 +150,7 @@ def make_sac(config: SACConfig, env) -> SAC:
         actor_params = actor.init(k_actor, dummy_obs)
         critic_params = critic.init(k_critic, dummy_obs, dummy_action)
         log_alpha = jnp.log(jnp.asarray(cfg.init_alpha, jnp.float32))
-        example = Transition(
-            obs=jnp.zeros(obs_size),
-            action=jnp.zeros(action_size),
-            reward=jnp.zeros(()),
-            next_obs=jnp.zeros(obs_size),
-            terminated=jnp.zeros((), bool),
-            truncated=jnp.zeros((), bool),
-        )
+        example = example_transition(obs_size, (action_size,))
         return SACState(
             actor_params=actor_params,
             critic_params=critic_params,
@@ -200,42 +173,13 @@ def make_sac(config: SACConfig, env) -> SAC:
             counters=counters_init(),
         )
 
-    def env_step(state: SACState, action) -> tuple[SACState, dict]:
-        env_state = state.env_state
-        nxt = step_batch(env_state, action)
-        transition = Transition(
-            obs=env_state.obs,
-            action=action,
-            reward=nxt.reward,
-            next_obs=nxt.info["final_obs"],
-            terminated=nxt.terminated,
-            truncated=nxt.truncated,
-        )
-        stats = (
-            stats_update(state.obs_stats, env_state.obs) if cfg.normalize_obs else state.obs_stats
-        )
-        counters = state.counters.replace(
-            env_steps=state.counters.env_steps + cfg.num_envs,
-            episodes=state.counters.episodes + nxt.done.sum().astype(jnp.int32),
-        )
-        state = state.replace(
-            env_state=nxt,
-            buffer=buffer_add(state.buffer, transition),
-            obs_stats=stats,
-            counters=counters,
-        )
-        return state, step_statistics(nxt)
+    collect = make_collector(env, cfg.num_envs, cfg.normalize_obs)
 
-    def prefill(state: SACState) -> SACState:
-        steps = math.ceil(cfg.learning_starts / cfg.num_envs)
+    def random_action(key):
+        action = jax.random.uniform(key, (cfg.num_envs, action_size), minval=-1, maxval=1)
+        return action, action
 
-        def body(state, key):
-            action = jax.random.uniform(key, (cfg.num_envs, action_size), minval=-1, maxval=1)
-            return env_step(state, action)[0], None
-
-        key, sub = jax.random.split(state.key)
-        state, _ = jax.lax.scan(body, state.replace(key=key), jax.random.split(sub, steps))
-        return state
+    prefill = make_prefill(collect, cfg.num_envs, cfg.learning_starts, random_action)
 
     def critic_loss_fn(critic_params, state: SACState, batch: Transition, key):
         alpha = jnp.exp(state.log_alpha)
@@ -299,7 +243,7 @@ def make_sac(config: SACConfig, env) -> SAC:
     def train_step(state: SACState, _) -> tuple[SACState, tuple[dict, dict]]:
         key, k_act, k_update = jax.random.split(state.key, 3)
         action = policy(state.policy_params, state.env_state.obs, k_act)
-        state, step_stats = env_step(state.replace(key=key), action)
+        state, step_stats = collect(state.replace(key=key), action, action)
         keys = jax.random.split(k_update, cfg.grad_updates_per_step)
         state, update_metrics = jax.lax.scan(update, state, keys)
         return state, (step_stats, update_metrics)
@@ -345,6 +289,6 @@ def make_sac(config: SACConfig, env) -> SAC:
         metrics.update({f"finite/{k}": v for k, v in finite.items()})
         return state, metrics
 
-    return SAC(
+    return Algorithm(
         config=cfg, init=init, prefill=prefill, train_iteration=train_iteration, policy=policy
     )

@@ -16,12 +16,18 @@ import numpy as np
 from tqdm import tqdm
 
 import envs
-from adasac_jax.algorithms import PRESETS, switches
+from adasac_jax.algorithms import (
+    ALGORITHMS,
+    TRAIN_FIELDS,
+    algorithm_config,
+    family,
+    make_algorithm,
+    preset_values,
+    switches,
+)
 from adasac_jax.checkpoint import Checkpointer, CheckpointError
 from adasac_jax.evaluation import make_evaluator, summarise
-from adasac_jax.sac import SACConfig, make_sac
 
-TRAIN_FIELDS = tuple(PRESETS["cpu"])
 EVAL_SEED_OFFSET = 1_000_003  # evaluation keys come from seeds no training run derives
 
 
@@ -31,13 +37,15 @@ class TrainingDiverged(RuntimeError):
 
 @dataclasses.dataclass
 class TrainArgs:
-    """Train SAC or improved SAC on an MJX navigation scene.
+    """Train improved SAC, its ablations, PPO or Q-learning on an MJX navigation scene.
 
-    Unset training fields take the preset's value (see adasac_jax/algorithms.py).
+    Unset training fields take the preset's value (see adasac_jax/algorithms.py); a field of
+    another algorithm (say --clip-eps with --algo sac) is an error.
     """
 
     algo: str = "improved_sac"
-    """sac, improved_sac, sac_ar (adaptive reward only) or sac_alr (adaptive learning rate only)."""
+    """improved_sac, sac, sac_ar (adaptive reward only), sac_alr (adaptive learning rate only),
+    ppo or qlearning."""
     scene: str = "dynamic"
     """static, dynamic, dense or empty."""
     preset: Literal["auto", "cpu", "paper", "gpu"] = "auto"
@@ -50,32 +58,58 @@ class TrainArgs:
     """Training budget in completed episodes (counted over all envs), as the paper counts."""
     total_env_steps: int | None = None
     """Training budget in env steps; with both budgets set, the first reached stops training."""
-    batch_size: int | None = None
-    """Transitions per gradient update."""
-    buffer_size: int | None = None
-    """Replay buffer capacity in transitions."""
-    grad_updates_per_step: int | None = None
-    """Gradient updates after each batched env step."""
     steps_per_iteration: int | None = None
-    """Batched env steps per iteration (one jitted call, one log line)."""
-    learning_starts: int | None = None
-    """Random-action transitions stored before the first update."""
-    actor_lr: float | None = None
-    """Initial policy learning rate eta_0."""
-    critic_lr: float | None = None
-    """Learning rate of the twin critics."""
-    alpha_lr: float | None = None
-    """Temperature learning rate (when the temperature is learned)."""
+    """Batched env steps per iteration (one jitted call, one log line); PPO's rollout length."""
+    hidden: tuple[int, ...] | None = None
+    """Hidden layer sizes of every network (the same torso for every algorithm)."""
     gamma: float | None = None
     """Discount factor (the paper uses 0.95)."""
+    batch_size: int | None = None
+    """SAC, Q-learning: transitions per gradient update."""
+    buffer_size: int | None = None
+    """SAC, Q-learning: replay buffer capacity in transitions."""
+    grad_updates_per_step: int | None = None
+    """SAC, Q-learning: gradient updates after each batched env step."""
+    learning_starts: int | None = None
+    """SAC, Q-learning: random-action transitions stored before the first update."""
     tau: float | None = None
-    """Polyak factor of the target critics."""
+    """SAC, Q-learning: Polyak factor of the target networks."""
+    actor_lr: float | None = None
+    """SAC: initial policy learning rate eta_0."""
+    critic_lr: float | None = None
+    """SAC: learning rate of the twin critics."""
+    alpha_lr: float | None = None
+    """SAC: temperature learning rate (when the temperature is learned)."""
     init_alpha: float | None = None
-    """Initial (or, with learn_alpha off, fixed) temperature beta."""
+    """SAC: initial (or, with learn_alpha off, fixed) temperature beta."""
     learn_alpha: bool | None = None
-    """Learn the temperature toward entropy -action_size; off keeps beta fixed."""
-    hidden: tuple[int, ...] | None = None
-    """Hidden layer sizes of actor and critics."""
+    """SAC: learn the temperature toward entropy -action_size; off keeps beta fixed."""
+    learning_rate: float | None = None
+    """PPO, Q-learning: Adam learning rate (the paper: 0.01 for Q-learning, 3e-4 for PPO)."""
+    max_grad_norm: float | None = None
+    """PPO, Q-learning: gradients are clipped to this global norm."""
+    eps_start: float | None = None
+    """Q-learning: exploration epsilon at the start."""
+    eps_end: float | None = None
+    """Q-learning: final epsilon (also the stochastic evaluation's epsilon)."""
+    eps_decay_steps: int | None = None
+    """Q-learning: env steps over which epsilon falls linearly to eps_end."""
+    double_q: bool | None = None
+    """Q-learning: double Q-learning target (off: the paper's max over the target network)."""
+    num_minibatches: int | None = None
+    """PPO: minibatches per epoch (num_envs * steps_per_iteration must divide by it)."""
+    update_epochs: int | None = None
+    """PPO: passes over each rollout."""
+    gae_lambda: float | None = None
+    """PPO: GAE lambda."""
+    clip_eps: float | None = None
+    """PPO: clipping range of the probability ratio (and of the value, if clip_value)."""
+    vf_coef: float | None = None
+    """PPO: weight of the value loss."""
+    ent_coef: float | None = None
+    """PPO: weight of the entropy bonus."""
+    clip_value: bool | None = None
+    """PPO: clip the value update around the rollout's values."""
     normalize_obs: bool = True
     """Normalise observations with running statistics."""
     eval_episodes: int = 100
@@ -96,18 +130,20 @@ class TrainArgs:
 
 def resolve(args: TrainArgs) -> dict:
     """Preset values overridden by the flags that were set; validated, nothing written."""
-    switches(args.algo)
+    family(args.algo)
     envs.default_config(args.scene)
     preset = args.preset
     if preset == "auto":
         preset = "gpu" if jax.default_backend() == "gpu" else "cpu"
-    if preset not in PRESETS:
-        raise ValueError(f"unknown preset {preset!r}; choose one of auto, {', '.join(PRESETS)}")
-    cfg = dict(PRESETS[preset])
+    cfg = preset_values(preset, args.algo)
     for key in TRAIN_FIELDS:
         value = getattr(args, key)
-        if value is not None:
-            cfg[key] = value
+        if value is None:
+            continue
+        if key not in cfg:
+            flag = "--" + key.replace("_", "-")
+            raise ValueError(f"{flag} does not apply to algorithm {args.algo!r}")
+        cfg[key] = value
     cfg.update(
         algo=args.algo,
         scene=args.scene,
@@ -132,14 +168,10 @@ def validate(cfg: dict) -> None:
     for key in ("eval_episodes", "checkpoint_every"):
         if cfg[key] < 1:
             raise ValueError(f"{key} must be positive, got {cfg[key]}")
-    sac_config(cfg)
+    if cfg.get("algo") not in ALGORITHMS:
+        raise ValueError(f"unknown algorithm {cfg.get('algo')!r} in the run's config")
+    algorithm_config(cfg["algo"], cfg)
     scene_config(cfg)
-
-
-def sac_config(cfg: dict) -> SACConfig:
-    fields = {f.name for f in dataclasses.fields(SACConfig)}
-    values = {k: v for k, v in cfg.items() if k in fields}
-    return SACConfig(adaptive_lr=switches(cfg["algo"]).adaptive_lr, **values).validate()
 
 
 def scene_config(cfg: dict) -> envs.SceneConfig:
@@ -207,14 +239,14 @@ def train(args: TrainArgs) -> dict:
     """Runs (or resumes) training and the final evaluation; returns the final summary."""
     run_dir, cfg, resuming = open_run(args)
     scene = scene_config(cfg)
-    sac, init, prefill, iterate = _compiled(json.dumps(_program_key(cfg), sort_keys=True))
+    algo, init, prefill, iterate = _compiled(json.dumps(_program_key(cfg), sort_keys=True))
     checkpointer = Checkpointer(run_dir, with_buffer=cfg["checkpoint_buffer"])
     metrics_path = run_dir / "metrics.jsonl"
     state = init(jax.random.PRNGKey(cfg["seed"]))
     wall_offset = 0.0
     if resuming and checkpointer.latest_step() is not None:
         state, had_buffer = checkpointer.restore(state)
-        if not had_buffer:
+        if not had_buffer:  # refill a replay buffer that was not saved (identity for PPO)
             state = prefill(state)
         rows = _read_metrics(metrics_path, int(state.counters.iteration))
         wall_offset = rows[-1]["wall_time"] if rows else 0.0
@@ -263,7 +295,7 @@ def train(args: TrainArgs) -> dict:
     checkpointer.close()
     _atomic_write(run_dir / "policy.msgpack", flax.serialization.to_bytes(state.policy_params))
 
-    summary = evaluate_policy(sac.policy, state.policy_params, scene, cfg)
+    summary = evaluate_policy(algo.policy, state.policy_params, scene, cfg)
     summary.update(
         env_steps=int(state.counters.env_steps),
         episodes=int(state.counters.episodes),
@@ -288,11 +320,11 @@ def _compiled(program_key: str):
     process (a resumed run or a notebook's second run does not compile again)."""
     cfg = json.loads(program_key)
     cfg["hidden"] = tuple(cfg["hidden"])
-    sac = make_sac(sac_config(cfg), envs.AutoReset(envs.NavEnv(scene_config(cfg))))
-    init = jax.jit(sac.init)
-    prefill = jax.jit(sac.prefill, donate_argnums=0)
-    iterate = jax.jit(sac.train_iteration, donate_argnums=0)
-    return sac, init, prefill, iterate
+    algo = make_algorithm(cfg["algo"], cfg, envs.AutoReset(envs.NavEnv(scene_config(cfg))))
+    init = jax.jit(algo.init)
+    prefill = jax.jit(algo.prefill, donate_argnums=0)
+    iterate = jax.jit(algo.train_iteration, donate_argnums=0)
+    return algo, init, prefill, iterate
 
 
 @functools.lru_cache(maxsize=8)

@@ -1,4 +1,4 @@
-"""train.py end to end on the MJX env: every algorithm name, resume, kill, divergence, bad input.
+"""train.py end to end on the MJX env: every algorithm, resume, kill, divergence, bad input.
 
 Each distinct config compiles the whole MJX training loop once (about a minute on two CPU
 cores); runs of the same config in this process share the compiled program.
@@ -77,6 +77,52 @@ def test_resume_equals_uninterrupted_run(out):
     ).read_bytes()
 
 
+BASELINE_TINY = {
+    "ppo": dict(scene="empty", preset="cpu", num_envs=8, steps_per_iteration=10, num_minibatches=2,
+                update_epochs=2, hidden=(32, 32), eval_episodes=8, progress=False),
+    "qlearning": dict(scene="empty", preset="cpu", num_envs=8, batch_size=64, buffer_size=5_000,
+                      hidden=(32, 32), grad_updates_per_step=1, steps_per_iteration=10,
+                      learning_starts=160, eps_decay_steps=400, eval_episodes=8,
+                      progress=False),
+}  # fmt: skip
+BASELINE_KEYS = {"ppo": ("loss/policy", "loss/value", "entropy", "approx_kl"),
+                 "qlearning": ("loss/td", "q_mean", "epsilon")}  # fmt: skip
+
+
+@pytest.mark.parametrize("algo", ["ppo", "qlearning"])
+def test_baseline_runs_checkpoints_and_resumes_exactly(out, algo):
+    """One compile per algorithm: a 6-iteration run, and the same run split 3 + resumed 3."""
+    common = dict(algo=algo, out=str(out), checkpoint_every=3, **BASELINE_TINY[algo])
+    per_iteration = 80
+    start = 0 if algo == "ppo" else 160  # Q-learning prefills 160 random transitions first
+    whole_summary = train(
+        TrainArgs(total_env_steps=start + 6 * per_iteration, name=f"{algo}_whole", **common)
+    )
+    train(TrainArgs(total_env_steps=start + 3 * per_iteration, name=f"{algo}_split", **common))
+    train(TrainArgs(resume=str(out / f"{algo}_split"), total_env_steps=start + 6 * per_iteration,
+                    progress=False))  # fmt: skip
+    whole, split = rows(out / f"{algo}_whole"), rows(out / f"{algo}_split")
+    assert [r["iteration"] for r in whole] == list(range(1, 7))
+    for key in (*BASELINE_KEYS[algo], "env_steps", "grad_steps"):
+        assert all(np.isfinite(r[key]) for r in whole), key
+    assert all(r["weight/w1"] == pytest.approx(0.5) for r in whole)  # fixed reward weights
+    drop = ("wall_time", "env_steps_per_s")
+    assert [{k: v for k, v in r.items() if k not in drop} for r in whole] == [
+        {k: v for k, v in r.items() if k not in drop} for r in split
+    ]
+    assert (out / f"{algo}_whole" / "policy.msgpack").read_bytes() == (
+        out / f"{algo}_split" / "policy.msgpack"
+    ).read_bytes()
+    steps = sorted(int(p.name) for p in (out / f"{algo}_whole" / "checkpoints").iterdir()
+                   if p.name.isdigit())  # fmt: skip
+    assert steps == [3, 6]
+    has_buffer = (out / f"{algo}_whole" / "checkpoints" / "6" / "buffer").is_dir()
+    assert has_buffer == (algo == "qlearning")
+    rates = sum(whole_summary["eval"][f"{k}_rate"]["value"] for k in ("success", "collision",
+                                                                      "timeout"))  # fmt: skip
+    assert rates == pytest.approx(1.0)
+
+
 def test_sigkill_during_training_resumes(out):
     run = out / "killed"
     cmd = [sys.executable, str(ROOT / "train.py"), "--algo", "sac_ar", "--out", str(out),
@@ -147,6 +193,14 @@ def run_cli(*argv, cwd):
             "batch_size=512 is larger than buffer_size=256",
         ),
         (["--resume", "nowhere"], "no run to resume at nowhere"),
+        (["--algo", "sac", "--clip-eps", "0.1"], "--clip-eps does not apply to algorithm 'sac'"),
+        (["--algo", "ppo", "--actor-lr", "1e-3"], "--actor-lr does not apply to algorithm 'ppo'"),
+        (
+            ["--algo", "ppo", "--num-envs", "6", "--num-minibatches", "5"],
+            "num_envs * steps_per_iteration = 192 is not divisible by num_minibatches=5",
+        ),
+        (["--algo", "qlearning", "--learning-rate", "-1"], "learning_rate must be > 0, got -1.0"),
+        (["--algo", "qlearning", "--eps-end", "1.5"], "eps_end must be in [0, 1], got 1.5"),
     ],
 )
 def test_bad_input_one_line_error(tmp_path, argv, message):

@@ -1,0 +1,77 @@
+"""What the off-policy algorithms (SAC, Q-learning) share: acting into a replay buffer."""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+
+import jax
+import jax.numpy as jnp
+
+from adasac_jax.buffer import Transition, buffer_add
+from adasac_jax.normalizer import stats_update
+from adasac_jax.rollout import step_statistics
+
+
+def make_collector(env, num_envs: int, normalize_obs: bool) -> Callable:
+    """Returns `collect(state, env_action, stored_action) -> (state, step_stats)`.
+
+    Steps every env once with `env_action`, stores the transitions (with `stored_action`, for
+    example a discrete index) in `state.buffer`, updates the observation statistics and the
+    counters. `state` has fields env_state, buffer, obs_stats and counters.
+    """
+    step_batch = jax.vmap(env.step)
+
+    def collect(state, env_action, stored_action):
+        env_state = state.env_state
+        nxt = step_batch(env_state, env_action)
+        transition = Transition(
+            obs=env_state.obs,
+            action=stored_action,
+            reward=nxt.reward,
+            next_obs=nxt.info["final_obs"],
+            terminated=nxt.terminated,
+            truncated=nxt.truncated,
+        )
+        stats = stats_update(state.obs_stats, env_state.obs) if normalize_obs else state.obs_stats
+        counters = state.counters.replace(
+            env_steps=state.counters.env_steps + num_envs,
+            episodes=state.counters.episodes + nxt.done.sum().astype(jnp.int32),
+        )
+        state = state.replace(
+            env_state=nxt,
+            buffer=buffer_add(state.buffer, transition),
+            obs_stats=stats,
+            counters=counters,
+        )
+        return state, step_statistics(nxt)
+
+    return collect
+
+
+def make_prefill(collect: Callable, num_envs: int, learning_starts: int, random_action: Callable):
+    """Returns `prefill(state) -> state`: uniform random actions until `learning_starts`
+    transitions are stored. `random_action(key) -> (env_action, stored_action)`."""
+    steps = math.ceil(learning_starts / num_envs)
+
+    def prefill(state):
+        def body(state, key):
+            return collect(state, *random_action(key))[0], None
+
+        key, sub = jax.random.split(state.key)
+        state, _ = jax.lax.scan(body, state.replace(key=key), jax.random.split(sub, steps))
+        return state
+
+    return prefill
+
+
+def example_transition(obs_size: int, action_shape: tuple, action_dtype=jnp.float32) -> Transition:
+    """One zero transition, the template a buffer is allocated from."""
+    return Transition(
+        obs=jnp.zeros(obs_size),
+        action=jnp.zeros(action_shape, action_dtype),
+        reward=jnp.zeros(()),
+        next_obs=jnp.zeros(obs_size),
+        terminated=jnp.zeros((), bool),
+        truncated=jnp.zeros((), bool),
+    )

@@ -1,0 +1,99 @@
+"""Where the env step's time goes: each piece timed alone at one batch size.
+
+    python benchmarks/env_profile.py                      # default scene, 1024 envs
+    python benchmarks/env_profile.py --batch 16384 --beams 24 360
+
+Each row is one jitted lax.scan of `--steps` batched calls of that piece (compile excluded),
+so the rows add up roughly to the full step: the auto-reset step = the env step + a reset;
+the env step = `n_substeps` physics steps + the lidar + rewards and observation. The physics
+step is split further into collision detection (`mjx.collision`) and the rest.
+"""
+
+import argparse
+import platform
+import time
+
+import jax
+import jax.numpy as jnp
+from mujoco import mjx
+
+import envs
+
+
+def _time(fn, carry, steps: int, repeats: int) -> float:
+    """Microseconds per batched call of `fn(carry, key) -> carry`."""
+
+    @jax.jit
+    def run(carry, key):
+        return jax.lax.scan(lambda c, k: (fn(c, k), None), carry, jax.random.split(key, steps))[0]
+
+    carry = jax.block_until_ready(run(carry, jax.random.PRNGKey(1)))
+    tic = time.perf_counter()
+    for i in range(repeats):
+        carry = run(carry, jax.random.PRNGKey(2 + i))
+    jax.block_until_ready(carry)
+    return 1e6 * (time.perf_counter() - tic) / (steps * repeats)
+
+
+def profile(scene: str, batch: int, beams: int, steps: int, repeats: int) -> dict[str, float]:
+    env = envs.make(scene, num_lidar_beams=beams)
+    wrapped = envs.AutoReset(env)
+    m = env.mjx_model
+    keys = jax.random.split(jax.random.PRNGKey(0), batch)
+    state = jax.jit(jax.vmap(wrapped.reset))(keys)
+    raw = jax.jit(jax.vmap(env.reset))(keys)
+    data = state.pipeline_state
+    data = data.replace(ctrl=jnp.full_like(data.ctrl, 5.0))
+
+    def random_action(key):
+        return jax.random.uniform(key, (batch, 2), minval=-1, maxval=1)
+
+    def ray_sum(d):
+        return jnp.sum(jax.vmap(env.lidar)(d))
+
+    pieces = {
+        "auto-reset step": (lambda s, k: jax.vmap(wrapped.step)(s, random_action(k)), state),
+        "env step (no reset)": (lambda s, k: jax.vmap(env.step)(s, random_action(k)), raw),
+        "reset (layout + kinematics + lidar)": (
+            lambda s, k: jax.vmap(env.reset)(jax.random.split(k, batch)),
+            raw,
+        ),
+        f"physics: {env.cfg.n_substeps} x mjx.step": (
+            lambda d, k: jax.lax.fori_loop(
+                0, env.cfg.n_substeps, lambda _, d: jax.vmap(mjx.step, (None, 0))(m, d), d
+            ),
+            data,
+        ),
+        "physics: 1 x mjx.step": (lambda d, k: jax.vmap(mjx.step, (None, 0))(m, d), data),
+        "physics: 1 x mjx.collision": (lambda d, k: jax.vmap(mjx.collision, (None, 0))(m, d), data),
+        f"lidar: {beams} x mjx.ray": (
+            lambda d, k: d.replace(time=d.time + 1e-9 * ray_sum(d)),
+            data,
+        ),
+    }
+    return {name: _time(fn, carry, steps, repeats) for name, (fn, carry) in pieces.items()}
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--scene", default="dynamic")
+    parser.add_argument("--batch", type=int, default=1024)
+    parser.add_argument("--beams", type=int, nargs="+", default=[24])
+    parser.add_argument("--steps", type=int, default=50)
+    parser.add_argument("--repeats", type=int, default=3)
+    args = parser.parse_args()
+    device = jax.devices()[0]
+    print(f"device: {device.platform} {device.device_kind}, host: "
+          f"{platform.processor() or platform.machine()}, jax {jax.__version__}, "
+          f"scene {args.scene}, batch {args.batch}")  # fmt: skip
+    for beams in args.beams:
+        rows = profile(args.scene, args.batch, beams, args.steps, args.repeats)
+        full = rows["auto-reset step"]
+        print(f"\n{beams} beams\n\n| piece | us per batched call | share of the full step |")
+        print("|---|---|---|")
+        for name, us in rows.items():
+            print(f"| {name} | {us:,.0f} | {us / full:.0%} |", flush=True)
+
+
+if __name__ == "__main__":
+    main()
