@@ -1,62 +1,134 @@
-"""Evaluate a trained run: `python eval.py RUN_DIR [--episodes 500] [--scene dense]`."""
+"""Evaluate a trained run on fresh layouts (the paper's 500 test episodes by default).
+
+python eval.py runs/improved_sac_dynamic_s0                     # final policy, its own scene
+python eval.py runs/improved_sac_dynamic_s0 --scene dense       # robustness on another scene
+python eval.py runs/improved_sac_dynamic_s0 --checkpoint 40 --stochastic --render 3
+
+Writes eval_<scene>[_<checkpoint>][_stochastic].json and .md into the run directory (or --out)
+and prints the Markdown table.
+"""
 
 import dataclasses
 import json
+import os
 import pathlib
 import sys
 
-import flax.serialization
-import jax
 import tyro
 
 import envs
 from adasac_jax.algorithms import make_algorithm
 from adasac_jax.checkpoint import CheckpointError
-from adasac_jax.trainer import evaluate_policy, scene_config, validate
+from adasac_jax.evaluation import markdown_table
+from adasac_jax.trainer import (
+    evaluate_policy,
+    load_policy_params,
+    read_config,
+    scene_config,
+    validate,
+)
 
 
 @dataclasses.dataclass
 class EvalArgs:
-    """Deterministic test episodes of a run's final policy on fresh layouts."""
+    """Test episodes of a run's policy on fresh layouts from seeds no training run used."""
 
     run_dir: tyro.conf.Positional[str]
     """Run directory written by train.py."""
     episodes: int = 500
-    """Test episodes (the paper uses 500)."""
+    """Test episodes, all played in parallel (the paper uses 500)."""
     scene: str | None = None
     """Evaluate on another scene than the training one (for example dense)."""
+    checkpoint: int | None = None
+    """Evaluate the policy of this checkpoint (an iteration) instead of the final one."""
+    stochastic: bool = False
+    """Sample actions from the policy instead of taking its deterministic action."""
+    seed: int = 0
+    """Offset of the evaluation seed (the layouts differ per seed, never overlap training)."""
+    render: int = 0
+    """Also write videos of this many episodes (needs MUJOCO_GL=egl or osmesa)."""
+    video_format: str = "gif"
+    """gif, or mp4 (needs the imageio-ffmpeg package)."""
+    out: str | None = None
+    """Folder for the results (default: the run directory)."""
 
 
 def main() -> int:
     args = tyro.cli(EvalArgs)
     run = pathlib.Path(args.run_dir)
     try:
-        if not (run / "config.json").exists() or not (run / "policy.msgpack").exists():
-            raise CheckpointError(
-                f"{run} is not a finished run (config.json or policy.msgpack missing)"
-            )
-        cfg = json.loads((run / "config.json").read_text())
-        cfg["hidden"] = tuple(cfg["hidden"])
-        if args.scene is not None:
-            cfg["scene"] = args.scene
-        cfg["eval_episodes"] = args.episodes
-        scene = scene_config(cfg)
+        if args.episodes < 1:
+            raise ValueError(f"episodes must be positive, got {args.episodes}")
+        if args.render < 0:
+            raise ValueError(f"render must be non-negative, got {args.render}")
+        if args.video_format not in ("gif", "mp4"):
+            raise ValueError(f"unknown video format {args.video_format!r}; use gif or mp4")
+        if not run.is_dir():
+            raise CheckpointError(f"no run directory at {run}")
+        cfg = read_config(run)
         validate(cfg)
+        trained_on = cfg["scene"]
+        if args.scene is not None:
+            envs.default_config(args.scene)
+            cfg["scene"] = args.scene
+        scene = scene_config(cfg)
         algo = make_algorithm(cfg["algo"], cfg, envs.AutoReset(envs.NavEnv(scene)))
-        template = jax.eval_shape(algo.init, jax.random.PRNGKey(0)).policy_params
-        template = jax.tree.map(lambda x: jax.numpy.zeros(x.shape, x.dtype), template)
-        try:
-            params = flax.serialization.from_bytes(template, (run / "policy.msgpack").read_bytes())
-        except Exception as err:
-            raise CheckpointError(
-                f"{run / 'policy.msgpack'} is corrupt ({type(err).__name__})"
-            ) from err
-        summary = evaluate_policy(algo.policy, params, scene, cfg)
+        params = load_policy_params(run, cfg, algo, args.checkpoint)
+        result = evaluate_policy(
+            algo.policy, params, scene, args.episodes, cfg["seed"] + args.seed,
+            deterministic=not args.stochastic,
+        )  # fmt: skip
     except (ValueError, CheckpointError) as err:
         print(f"error: {err}", file=sys.stderr)
         return 2
-    print(json.dumps(summary, indent=2))
+    result.update(
+        run=str(run), algo=cfg["algo"], trained_on=trained_on, scene=cfg["scene"],
+        checkpoint=args.checkpoint, deterministic=not args.stochastic, seed=args.seed,
+        control_dt=scene.control_dt,
+    )  # fmt: skip
+    out = pathlib.Path(args.out) if args.out else run
+    out.mkdir(parents=True, exist_ok=True)
+    stem = f"eval_{cfg['scene']}"
+    stem += f"_ckpt{args.checkpoint}" if args.checkpoint is not None else ""
+    stem += "_stochastic" if args.stochastic else ""
+    title = (
+        f"{cfg['algo']} trained on {trained_on}, tested on {cfg['scene']}: "
+        f"{args.episodes} episodes, {'stochastic' if args.stochastic else 'deterministic'}"
+    )
+    table = f"## {title}\n\n{markdown_table(result['eval'], scene.control_dt)}\n"  # fmt: skip
+    _write(out / f"{stem}.json", json.dumps(result, indent=2))
+    _write(out / f"{stem}.md", table)
+    print(table)
+    if args.render:
+        try:
+            paths = _render(algo, params, scene, args, out / f"{stem}_videos", cfg["seed"])
+        except Exception as err:  # no GL back end, no ffmpeg
+            print(f"error: rendering failed: {err}", file=sys.stderr)
+            return 2
+        print("videos: " + ", ".join(map(str, paths)))
     return 0
+
+
+def _write(path: pathlib.Path, text: str) -> None:
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(text)
+    os.replace(tmp, path)
+
+
+def _render(algo, params, scene, args, folder: pathlib.Path, seed: int) -> list[pathlib.Path]:
+    import jax
+
+    from envs import render
+
+    env = envs.NavEnv(scene)
+    folder.mkdir(parents=True, exist_ok=True)
+    keys = jax.random.split(jax.random.PRNGKey(seed + args.seed + 7_919), args.render)
+    paths = []
+    for i, key in enumerate(keys):
+        frames = render.render_episode(env, algo.policy, params, key)
+        path = folder / f"episode_{i}.{args.video_format}"
+        paths.append(render.write_video(frames, path, fps=1.0 / scene.control_dt))
+    return paths
 
 
 if __name__ == "__main__":

@@ -77,12 +77,29 @@ def make_algorithm(algo: str, values: dict, env) -> Algorithm:
 #         off-policy methods, as in sequential training; PPO's minibatch is the batch of 128.
 # gpu   : throughput on one GPU: many envs, big batches. Not yet tuned by a sweep: the values
 #         follow Brax's and MuJoCo Playground's defaults for tasks of this size.
+# smoke : seconds on a CPU (tiny networks, 8 envs): for tests and for trying the pipeline.
 _SHARED = {
+    "smoke": dict(hidden=(32, 32), total_env_steps=960, total_episodes=None),
     "cpu": dict(hidden=(256, 256), total_env_steps=200_000, total_episodes=None),
     "paper": dict(hidden=(256, 256), gamma=0.95, total_env_steps=None, total_episodes=1000),
     "gpu": dict(hidden=(256, 256), total_env_steps=5_000_000, total_episodes=None),
 }
 _SAC = {
+    "smoke": dict(
+        num_envs=8,
+        batch_size=64,
+        buffer_size=5_000,
+        grad_updates_per_step=1,
+        steps_per_iteration=10,
+        learning_starts=160,
+        actor_lr=3e-4,
+        critic_lr=3e-4,
+        alpha_lr=3e-4,
+        gamma=0.99,
+        tau=0.005,
+        init_alpha=0.2,
+        learn_alpha=True,
+    ),
     "cpu": dict(
         num_envs=32,
         batch_size=256,
@@ -129,6 +146,20 @@ _SAC = {
     ),
 }
 _PPO = {
+    "smoke": dict(
+        num_envs=8,
+        steps_per_iteration=10,
+        num_minibatches=2,
+        update_epochs=2,
+        learning_rate=3e-4,
+        gamma=0.99,
+        gae_lambda=0.95,
+        clip_eps=0.2,
+        vf_coef=0.5,
+        ent_coef=0.005,
+        max_grad_norm=0.5,
+        clip_value=True,
+    ),
     "cpu": dict(
         num_envs=64,
         steps_per_iteration=32,
@@ -174,6 +205,12 @@ _PPO = {
     ),
 }
 _QLEARNING = {
+    "smoke": dict(
+        num_envs=8, batch_size=64, buffer_size=5_000, grad_updates_per_step=1,
+        steps_per_iteration=10, learning_starts=160, learning_rate=3e-4, gamma=0.99,
+        tau=0.005, eps_start=1.0, eps_end=0.05, eps_decay_steps=400, double_q=False,
+        max_grad_norm=10.0,
+    ),
     "cpu": dict(
         num_envs=32, batch_size=256, buffer_size=200_000, grad_updates_per_step=2,
         steps_per_iteration=25, learning_starts=4_000, learning_rate=3e-4, gamma=0.99,

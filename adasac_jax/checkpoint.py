@@ -56,6 +56,9 @@ class Checkpointer:
     def latest_step(self) -> int | None:
         return self._manager.latest_step()
 
+    def all_steps(self) -> list[int]:
+        return sorted(self._manager.all_steps())
+
     def save(self, step: int, state) -> None:
         items = {"state": ocp.args.StandardSave(_pack(_without_buffer(state)))}
         if self.with_buffer and _has_buffer(state):
@@ -72,7 +75,11 @@ class Checkpointer:
         if step is None:
             raise CheckpointError(f"no checkpoint found in {self.directory}")
         items = {"state": ocp.args.StandardRestore(_abstract(_without_buffer(template)))}
-        has_buffer = _has_buffer(template) and (self.directory / str(step) / "buffer").is_dir()
+        has_buffer = (
+            self.with_buffer
+            and _has_buffer(template)
+            and (self.directory / str(step) / "buffer").is_dir()
+        )
         if has_buffer:
             items["buffer"] = ocp.args.StandardRestore(_abstract(template.buffer))
         try:

@@ -94,3 +94,22 @@ def summarise(episodes: dict[str, np.ndarray]) -> dict[str, dict[str, float]]:
         out[name] = {"value": mean, "low": lo, "high": hi}
     out["episodes"] = {"value": float(n), "low": float(n), "high": float(n)}
     return out
+
+
+def markdown_table(summary: dict[str, dict[str, float]], control_dt: float) -> str:
+    """The `summarise` output as a Markdown table with 95% intervals."""
+    n = int(summary["episodes"]["value"])
+    rows = [
+        ("success rate", "success_rate", 100.0, "%"),
+        ("collision rate", "collision_rate", 100.0, "%"),
+        ("timeout rate", "timeout_rate", 100.0, "%"),
+        ("mean return", "return", 1.0, ""),
+        ("path length of successes", "path_length_success", 1.0, " m"),
+        ("time to goal of successes", "steps_to_goal_success", control_dt, " s"),
+    ]
+    lines = [f"| metric ({n} episodes) | value | 95% interval |", "|---|---|---|"]
+    for label, key, scale, unit in rows:
+        s = summary[key]
+        value, low, high = (scale * s[k] for k in ("value", "low", "high"))
+        lines.append(f"| {label} | {value:.2f}{unit} | [{low:.2f}, {high:.2f}] |")
+    return "\n".join(lines)

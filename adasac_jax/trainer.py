@@ -48,8 +48,9 @@ class TrainArgs:
     ppo or qlearning."""
     scene: str = "dynamic"
     """static, dynamic, dense or empty."""
-    preset: Literal["auto", "cpu", "paper", "gpu"] = "auto"
-    """auto picks gpu when JAX sees a GPU and cpu otherwise; paper is Table 1 of the paper."""
+    preset: Literal["auto", "cpu", "paper", "gpu", "smoke"] = "auto"
+    """auto picks gpu when JAX sees a GPU and cpu otherwise; paper is Table 1 of the paper;
+    smoke runs in seconds (tests, trying the pipeline)."""
     seed: int = 0
     """Seed of the networks, the layouts and the exploration."""
     num_envs: int | None = None
@@ -180,6 +181,63 @@ def scene_config(cfg: dict) -> envs.SceneConfig:
     return scene.replace(reward=dataclasses.replace(scene.reward, weighting=weighting)).validate()
 
 
+def read_config(run_dir: str | pathlib.Path) -> dict:
+    """A run's saved config.json; CheckpointError if it is missing or corrupt."""
+    path = pathlib.Path(run_dir) / "config.json"
+    if not path.exists():
+        raise CheckpointError(f"{run_dir} is not a run directory (missing config.json)")
+    try:
+        cfg = json.loads(path.read_text())
+        cfg["hidden"] = tuple(cfg["hidden"])
+    except (json.JSONDecodeError, KeyError, TypeError) as err:
+        raise CheckpointError(f"{path} is corrupt ({type(err).__name__}: {err})") from err
+    return cfg
+
+
+def policy_bytes(algo: str, params) -> bytes:
+    """policy.msgpack: the algorithm's name and its policy parameters."""
+    state = {"algo": algo, "params": flax.serialization.to_state_dict(params)}
+    return flax.serialization.msgpack_serialize(state)
+
+
+def load_policy_params(run_dir: str | pathlib.Path, cfg: dict, algo, checkpoint: int | None):
+    """The policy parameters of a run: its final policy.msgpack, or those of checkpoint
+    `checkpoint` (an iteration). Errors name the file and what did not match."""
+    run_dir = pathlib.Path(run_dir)
+    template = jax.eval_shape(algo.init, jax.random.PRNGKey(0))
+    if checkpoint is None:
+        path = run_dir / "policy.msgpack"
+        if not path.exists():
+            raise CheckpointError(f"{run_dir} has no final policy (missing {path.name}); "
+                                  "pass --checkpoint ITERATION or finish the run")  # fmt: skip
+        zeros = jax.tree.map(lambda x: np.zeros(x.shape, x.dtype), template.policy_params)
+        try:
+            saved = flax.serialization.msgpack_restore(path.read_bytes())
+            saved_algo = saved.get("algo", cfg["algo"])  # files before 0.2 hold params only
+            params = flax.serialization.from_state_dict(zeros, saved.get("params", saved))
+        except Exception as err:
+            raise CheckpointError(
+                f"{path} is corrupt or not a {cfg['algo']} policy of this config "
+                f"({type(err).__name__})"
+            ) from err
+        if saved_algo != cfg["algo"]:
+            raise CheckpointError(
+                f"{path} holds a {saved_algo} policy but the run's config says {cfg['algo']}"
+            )
+        return params
+    checkpointer = Checkpointer(run_dir, with_buffer=False)
+    steps = checkpointer.all_steps()
+    if checkpoint not in steps:
+        raise CheckpointError(
+            f"no checkpoint {checkpoint} in {checkpointer.directory} (have: "
+            f"{', '.join(map(str, steps)) or 'none'})"
+        )
+    state = jax.tree.map(lambda x: np.zeros(x.shape, x.dtype), template)
+    state, _ = checkpointer.restore(state, step=checkpoint)
+    checkpointer.close()
+    return state.policy_params
+
+
 def budget_reached(cfg: dict, counters) -> bool:
     episodes, steps = int(counters.episodes), int(counters.env_steps)
     if cfg["total_episodes"] is not None and episodes >= cfg["total_episodes"]:
@@ -211,14 +269,9 @@ def open_run(args: TrainArgs) -> tuple[pathlib.Path, dict, bool]:
     """Returns (run_dir, resolved config, resuming); creates the directory for a new run."""
     if args.resume is not None:
         run_dir = pathlib.Path(args.resume)
-        config_path = run_dir / "config.json"
-        if not config_path.exists():
-            raise CheckpointError(f"no run to resume at {run_dir} (missing {config_path.name})")
-        try:
-            cfg = json.loads(config_path.read_text())
-        except json.JSONDecodeError as err:
-            raise CheckpointError(f"{config_path} is corrupt ({err.msg})") from err
-        cfg["hidden"] = tuple(cfg["hidden"])
+        if not (run_dir / "config.json").exists():
+            raise CheckpointError(f"no run to resume at {run_dir} (missing config.json)")
+        cfg = read_config(run_dir)
         for key in ("total_episodes", "total_env_steps"):  # a resume may extend the budget
             if getattr(args, key) is not None:
                 cfg[key] = getattr(args, key)
@@ -293,9 +346,11 @@ def train(args: TrainArgs) -> dict:
     if checkpointer.latest_step() != iteration:
         checkpointer.save(iteration, state)
     checkpointer.close()
-    _atomic_write(run_dir / "policy.msgpack", flax.serialization.to_bytes(state.policy_params))
+    _atomic_write(run_dir / "policy.msgpack", policy_bytes(cfg["algo"], state.policy_params))
 
-    summary = evaluate_policy(algo.policy, state.policy_params, scene, cfg)
+    summary = evaluate_policy(
+        algo.policy, state.policy_params, scene, cfg["eval_episodes"], cfg["seed"]
+    )
     summary.update(
         env_steps=int(state.counters.env_steps),
         episodes=int(state.counters.episodes),
@@ -307,7 +362,7 @@ def train(args: TrainArgs) -> dict:
 
 
 _NOT_IN_PROGRAM = ("total_episodes", "total_env_steps", "eval_episodes", "checkpoint_every",
-                   "checkpoint_buffer")  # fmt: skip
+                   "checkpoint_buffer", "seed", "preset")  # fmt: skip
 
 
 def _program_key(cfg: dict) -> dict:
@@ -328,11 +383,14 @@ def _compiled(program_key: str):
 
 
 @functools.lru_cache(maxsize=8)
-def _compiled_evaluator(policy, scene: envs.SceneConfig, episodes: int):
-    return jax.jit(make_evaluator(envs.NavEnv(scene), policy, episodes))
+def _compiled_evaluator(policy, scene: envs.SceneConfig, episodes: int, deterministic: bool):
+    return jax.jit(make_evaluator(envs.NavEnv(scene), policy, episodes, deterministic))
 
 
-def evaluate_policy(policy, params, scene: envs.SceneConfig, cfg: dict) -> dict:
-    evaluate = _compiled_evaluator(policy, scene, cfg["eval_episodes"])
-    key = jax.random.PRNGKey(cfg["seed"] + EVAL_SEED_OFFSET)
+def evaluate_policy(
+    policy, params, scene: envs.SceneConfig, episodes: int, seed: int, deterministic: bool = True
+) -> dict:
+    """`episodes` test episodes on fresh layouts from keys no training run derives."""
+    evaluate = _compiled_evaluator(policy, scene, episodes, deterministic)
+    key = jax.random.PRNGKey(seed + EVAL_SEED_OFFSET)
     return {"eval": summarise(jax.device_get(evaluate(params, key)))}

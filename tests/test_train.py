@@ -18,11 +18,7 @@ import pytest
 from adasac_jax.trainer import TrainArgs, TrainingDiverged, train
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
-TINY = dict(
-    scene="empty", preset="cpu", num_envs=8, batch_size=64, buffer_size=5_000, hidden=(32, 32),
-    grad_updates_per_step=1, steps_per_iteration=10, learning_starts=160, eval_episodes=8,
-    progress=False,
-)  # fmt: skip
+TINY = dict(scene="empty", preset="smoke", eval_episodes=8, progress=False)
 
 
 def rows(run_dir):
@@ -77,14 +73,6 @@ def test_resume_equals_uninterrupted_run(out):
     ).read_bytes()
 
 
-BASELINE_TINY = {
-    "ppo": dict(scene="empty", preset="cpu", num_envs=8, steps_per_iteration=10, num_minibatches=2,
-                update_epochs=2, hidden=(32, 32), eval_episodes=8, progress=False),
-    "qlearning": dict(scene="empty", preset="cpu", num_envs=8, batch_size=64, buffer_size=5_000,
-                      hidden=(32, 32), grad_updates_per_step=1, steps_per_iteration=10,
-                      learning_starts=160, eps_decay_steps=400, eval_episodes=8,
-                      progress=False),
-}  # fmt: skip
 BASELINE_KEYS = {"ppo": ("loss/policy", "loss/value", "entropy", "approx_kl"),
                  "qlearning": ("loss/td", "q_mean", "epsilon")}  # fmt: skip
 
@@ -92,7 +80,7 @@ BASELINE_KEYS = {"ppo": ("loss/policy", "loss/value", "entropy", "approx_kl"),
 @pytest.mark.parametrize("algo", ["ppo", "qlearning"])
 def test_baseline_runs_checkpoints_and_resumes_exactly(out, algo):
     """One compile per algorithm: a 6-iteration run, and the same run split 3 + resumed 3."""
-    common = dict(algo=algo, out=str(out), checkpoint_every=3, **BASELINE_TINY[algo])
+    common = dict(algo=algo, out=str(out), checkpoint_every=3, **TINY)
     per_iteration = 80
     start = 0 if algo == "ppo" else 160  # Q-learning prefills 160 random transitions first
     whole_summary = train(
@@ -163,7 +151,7 @@ def test_sigkill_during_training_resumes(out):
 def test_divergence_stops_with_named_quantity_and_keeps_checkpoint(out):
     args = TrainArgs(
         algo="sac", total_env_steps=4000, out=str(out), name="diverge", checkpoint_every=1,
-        **{**TINY, "hidden": (32, 32)}, actor_lr=1e30, critic_lr=1e30,
+        **TINY, actor_lr=1e30, critic_lr=1e30,
     )  # fmt: skip
     with pytest.raises(TrainingDiverged, match=r"non-finite .* at iteration \d+") as err:
         train(args)

@@ -1,0 +1,130 @@
+"""The researcher's workflow end to end on tiny MJX runs: experiments.py (train over seeds,
+resume, tabulate), eval.py on a finished run, and the learning-curve notebook.
+
+The commands run in this process so that they share the programs test_train.py compiled for
+the same smoke configs.
+"""
+
+import csv
+import importlib.util
+import json
+import pathlib
+import shutil
+import sys
+
+import pytest
+
+ROOT = pathlib.Path(__file__).resolve().parents[1]
+
+
+def load_script(name):
+    spec = importlib.util.spec_from_file_location(name, ROOT / f"{name}.py")
+    module = importlib.util.module_from_spec(spec)
+    sys.modules[name] = module  # dataclasses look their module up there
+    spec.loader.exec_module(module)
+    return module
+
+
+def run_script(name, argv, monkeypatch):
+    monkeypatch.setattr(sys, "argv", [f"{name}.py", *map(str, argv)])
+    return load_script(name).main()
+
+
+@pytest.fixture(scope="module")
+def experiment(tmp_path_factory):
+    tmp = tmp_path_factory.mktemp("experiment")
+    argv = ["table2", "--preset", "smoke", "--seeds", "2", "--scene", "empty",
+            "--eval-episodes", "8", "--algos", "improved_sac", "ppo", "--no-progress",
+            "--runs", tmp / "runs", "--results", tmp / "results", "--window", "2"]  # fmt: skip
+    with pytest.MonkeyPatch.context() as mp:
+        assert run_script("experiments", argv, mp) == 0
+    return tmp, argv
+
+
+def test_table_files_are_well_formed(experiment):
+    tmp, _ = experiment
+    out = tmp / "results" / "table2_smoke_empty"
+    text = (out / "table.md").read_text()
+    assert "Command: `python experiments.py table2 --preset smoke" in text
+    assert "Hardware:" in text and "Date:" in text
+    lines = [line for line in text.splitlines() if line.startswith("| ")]
+    assert lines[0].startswith("| algorithm | seeds | success %")
+    assert lines[1].startswith("| PPO | 2 |") and lines[2].startswith("| Improved SAC | 2 |")
+    assert "85.6, 526, 92.75" in lines[1]  # the paper's numbers beside ours
+    with (out / "table.csv").open() as f:
+        rows = list(csv.DictReader(f))
+    assert [r["algorithm"] for r in rows] == ["ppo", "improved_sac"]
+    for r in rows:
+        assert 0.0 <= float(r["success"]) <= 1.0
+        assert float(r["success_low"]) <= float(r["success"]) <= float(r["success_high"])
+        assert float(r["env_steps"]) >= 960
+    assert 0.0 <= float(rows[0]["p_improvement"]) <= 1.0
+    for png in ("curves.png", "bars.png"):
+        assert (out / png).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    meta = json.loads((out / "meta.json").read_text())
+    assert meta["seeds_finished"] == {"improved_sac": 2, "ppo": 2}
+
+
+def test_rerun_skips_finished_runs_and_resumes_unfinished(experiment, monkeypatch):
+    tmp, argv = experiment
+    runs = tmp / "runs"
+    finished = {p: p.stat().st_mtime_ns for p in runs.glob("*/final.json")}
+    assert len(finished) == 4
+    (runs / "ppo_s1" / "final.json").unlink()  # as if killed after its last checkpoint
+    assert run_script("experiments", argv, monkeypatch) == 0
+    for path, mtime in finished.items():
+        if path.parent.name != "ppo_s1":
+            assert path.stat().st_mtime_ns == mtime  # not retrained
+    assert (runs / "ppo_s1" / "final.json").exists()
+
+
+def test_eval_writes_results_and_rejects_bad_input(experiment, monkeypatch, tmp_path, capsys):
+    runs = experiment[0] / "runs"
+    run = runs / "improved_sac_s0"
+    assert run_script("eval", [run, "--episodes", "8", "--out", tmp_path], monkeypatch) == 0
+    result = json.loads((tmp_path / "eval_empty.json").read_text())
+    ev = result["eval"]
+    assert ev["episodes"]["value"] == 8 and result["algo"] == "improved_sac"
+    rates = sum(ev[f"{k}_rate"]["value"] for k in ("success", "collision", "timeout"))
+    assert rates == pytest.approx(1.0)
+    assert "| success rate |" in (tmp_path / "eval_empty.md").read_text()
+
+    step = max(int(p.name) for p in (run / "checkpoints").iterdir() if p.name.isdigit())
+    argv = [run, "--episodes", "8", "--checkpoint", step, "--stochastic", "--out", tmp_path]
+    assert run_script("eval", argv, monkeypatch) == 0
+    assert (tmp_path / f"eval_empty_ckpt{step}_stochastic.json").exists()
+
+    mixed = tmp_path / "mixed"
+    shutil.copytree(run, mixed)
+    shutil.copy(runs / "ppo_s0" / "policy.msgpack", mixed / "policy.msgpack")
+    capsys.readouterr()
+    cases = [
+        ([tmp_path / "nowhere"], "no run directory at"),
+        ([run, "--scene", "moon"], "unknown scene 'moon'"),
+        ([run, "--checkpoint", "999"], "no checkpoint 999 in"),
+        ([run, "--episodes", "0"], "episodes must be positive, got 0"),
+        ([mixed], "holds a ppo policy but the run's config says improved_sac"),
+    ]
+    for argv, message in cases:
+        assert run_script("eval", [*argv, "--out", tmp_path / "bad"], monkeypatch) == 2
+        err = capsys.readouterr().err
+        assert message in err and "Traceback" not in err, err
+    assert not (tmp_path / "bad").exists()
+
+
+def test_notebook_executes(experiment, monkeypatch):
+    nbclient = pytest.importorskip("nbclient")
+    import nbformat
+
+    tmp, _ = experiment
+    monkeypatch.setenv("ADASAC_RUNS", str(tmp / "runs"))
+    monkeypatch.setenv("ADASAC_RESULTS", str(tmp / "results" / "table2_smoke_empty"))
+    monkeypatch.setenv("ADASAC_WINDOW", "2")
+    nb = nbformat.read(ROOT / "notebooks" / "learning_curves.ipynb", as_version=4)
+    nbclient.NotebookClient(
+        nb, timeout=600, resources={"metadata": {"path": str(ROOT / "notebooks")}}
+    ).execute()
+    errors = [o for c in nb.cells for o in c.get("outputs", []) if o.get("output_type") == "error"]
+    assert not errors
+    outputs = "".join(str(o) for c in nb.cells for o in c.get("outputs", []))
+    assert "improved_sac" in outputs and "ppo" in outputs
