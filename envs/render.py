@@ -98,6 +98,36 @@ def write_video(frames: np.ndarray, path: str | pathlib.Path, fps: float = 10.0)
     return path
 
 
+def main() -> None:
+    """`python -m envs.render --scene dynamic --out scene.png` (PNG: the first frame; GIF/MP4:
+    an episode of uniformly random actions)."""
+    import argparse
+
+    import envs
+
+    parser = argparse.ArgumentParser(description=main.__doc__)
+    parser.add_argument("--scene", default="dynamic")
+    parser.add_argument("--seed", type=int, default=3)
+    parser.add_argument("--size", type=int, default=320)
+    parser.add_argument("--out", default="scene.png")
+    args = parser.parse_args()
+    env = envs.make(args.scene)
+    key = jax.random.PRNGKey(args.seed)
+    if args.out.endswith(".png"):
+        import imageio.v3 as iio
+
+        frames = render_states(env, [env.reset(key).pipeline_state], args.size, args.size)
+        iio.imwrite(args.out, frames[0])
+    else:
+        frames = render_episode(env, random_policy, None, key, width=args.size, height=args.size)
+        write_video(frames, args.out, fps=1.0 / env.cfg.control_dt)
+    print(args.out)
+
+
+if __name__ == "__main__":
+    main()
+
+
 __all__ = [
     "episode_states",
     "random_policy",

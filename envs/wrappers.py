@@ -9,6 +9,11 @@ from brax.envs import base as brax_base
 from envs.nav_env import State
 
 EPISODE_KEYS = ("return", "length", "success", "collision", "timeout", "path_length")
+STATE_FIELDS = ("time", "qpos", "qvel", "act", "history", "qacc_warmstart", "plugin_state",
+                "ctrl", "qfrc_applied", "xfrc_applied", "eq_active", "mocap_pos", "mocap_quat",
+                "userdata")  # fmt: skip
+"""The fields of mjx.Data that `mjx.step` reads (MuJoCo's integration state); every other
+field is derived from them at the start of the next step."""
 
 
 class AutoReset(brax_base.Wrapper):
@@ -17,7 +22,8 @@ class AutoReset(brax_base.Wrapper):
     Unlike brax's AutoResetWrapper (which restores the cached first state, so the same start and
     goal come back forever), every reset here draws a new layout from the env's own rng stream.
     The transition's reward, terminated, truncated and metrics are those of the step that ended
-    the episode; `info["final_obs"]` keeps its last observation for bootstrapping, while `obs`
+    the episode; after a reset `pipeline_state` holds the new episode's integration state
+    (`STATE_FIELDS`) while its derived arrays are stale until the next step recomputes them; `info["final_obs"]` keeps its last observation for bootstrapping, while `obs`
     is already the first observation of the next episode.
 
     `metrics["episode/<key>"]` hold the finished episode's statistics on the step it ends (and
@@ -56,8 +62,15 @@ class AutoReset(brax_base.Wrapper):
         }
         info = jax.tree.map(pick, fresh.info, stepped.info)
         info["final_obs"] = nxt.obs
+        # Only the integration state is selected: the derived arrays (poses, contacts, solver
+        # data) are recomputed from it by the next mjx.step, and selecting all of mjx.Data
+        # cost a third of the step on the CPU (benchmarks/env_profile.py).
+        data, reset_data = nxt.pipeline_state, fresh.pipeline_state
+        data = data.replace(
+            **{f: pick(getattr(reset_data, f), getattr(data, f)) for f in STATE_FIELDS}
+        )
         return nxt.replace(
-            pipeline_state=jax.tree.map(pick, fresh.pipeline_state, nxt.pipeline_state),
+            pipeline_state=data,
             obs=pick(fresh.obs, nxt.obs),
             metrics=metrics,
             info=info,

@@ -252,6 +252,26 @@ def test_long_batched_rollout_finite_and_autoreset_draws_new_layouts(batched_dyn
     assert np.all(np.abs(z - 0.033) < 0.02)  # upright on its wheels
 
 
+def test_autoreset_state_steps_like_a_fully_consistent_one(env, jit_step):
+    """AutoReset carries only the integration state of the new episode (wrappers.STATE_FIELDS);
+    stepping it must equal stepping the same state with every derived array recomputed."""
+    wrapped = envs.AutoReset(env)
+    step = jax.jit(wrapped.step)
+    state = jax.jit(wrapped.reset)(jax.random.PRNGKey(5))
+    action = jnp.array([0.6, 0.3])
+    for _ in range(env.cfg.episode_length):  # the time limit ends the episode at the latest
+        state = step(state, action)
+        if bool(state.done):
+            break
+    assert bool(state.done)
+    consistent = state.replace(pipeline_state=mjx.forward(env.mjx_model, state.pipeline_state))
+    a, b = jit_step(state, action), jit_step(consistent, action)
+    for x, y in ((a.pipeline_state.qpos, b.pipeline_state.qpos),
+                 (a.pipeline_state.qvel, b.pipeline_state.qvel), (a.obs, b.obs),
+                 (a.reward, b.reward)):  # fmt: skip
+        np.testing.assert_allclose(np.asarray(x), np.asarray(y), rtol=1e-5, atol=1e-5)
+
+
 @pytest.mark.parametrize("name", envs.scene_names())
 def test_contract_every_scene(name):
     env = envs.AutoReset(envs.make(name, num_lidar_beams=16))
