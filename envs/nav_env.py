@@ -178,6 +178,7 @@ class NavEnv(brax_base.Env):
         prev_xy = state.pipeline_state.qpos[ids.root_qpos : ids.root_qpos + 2]
         path_length = info["path_length"] + jnp.linalg.norm(robot_xy - prev_xy)
         metrics = {
+            **state.metrics,  # keys that wrappers (brax's training wrappers) added are kept
             "success": success.astype(jnp.float32),
             "collision": collision.astype(jnp.float32),
             "timeout": truncated.astype(jnp.float32),
@@ -186,7 +187,6 @@ class NavEnv(brax_base.Env):
             "d_obs": sensed["d_obs"],
             "density": density,
             "proximity": proximity,
-            "parked": state.metrics["parked"],
             **{f"reward/{k}": v for k, v in terms.items()},
             **{f"weight/w{i + 1}": weights[i] for i in range(3)},
         }
