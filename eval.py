@@ -45,6 +45,8 @@ class EvalArgs:
     """Sample actions from the policy instead of taking its deterministic action."""
     seed: int = 0
     """Offset of the evaluation seed (the layouts differ per seed, never overlap training)."""
+    random: bool = False
+    """Evaluate uniformly random actions on the same test layouts instead (a baseline)."""
     render: int = 0
     """Also write videos of this many episodes (needs MUJOCO_GL=egl or osmesa)."""
     video_format: str = "gif"
@@ -74,15 +76,21 @@ def main() -> int:
         scene = scene_config(cfg)
         algo = make_algorithm(cfg["algo"], cfg, envs.AutoReset(envs.NavEnv(scene)))
         params = load_policy_params(run, cfg, algo, args.checkpoint)
+        policy = algo.policy
+        if args.random:
+            from envs.render import random_policy
+
+            policy, params = random_policy, None
         result = evaluate_policy(
-            algo.policy, params, scene, args.episodes, cfg["seed"] + args.seed,
+            policy, params, scene, args.episodes, cfg["seed"] + args.seed,
             deterministic=not args.stochastic,
         )  # fmt: skip
     except (ValueError, CheckpointError) as err:
         print(f"error: {err}", file=sys.stderr)
         return 2
     result.update(
-        run=str(run), algo=cfg["algo"], trained_on=trained_on, scene=cfg["scene"],
+        run=str(run), algo="random" if args.random else cfg["algo"], trained_on=trained_on,
+        scene=cfg["scene"],
         checkpoint=args.checkpoint, deterministic=not args.stochastic, seed=args.seed,
         control_dt=scene.control_dt,
     )  # fmt: skip
@@ -91,8 +99,10 @@ def main() -> int:
     stem = f"eval_{cfg['scene']}"
     stem += f"_ckpt{args.checkpoint}" if args.checkpoint is not None else ""
     stem += "_stochastic" if args.stochastic else ""
+    who = "uniformly random actions" if args.random else cfg["algo"]
+    stem += "_random" if args.random else ""
     title = (
-        f"{cfg['algo']} trained on {trained_on}, tested on {cfg['scene']}: "
+        f"{who} (run of {cfg['algo']} trained on {trained_on}), tested on {cfg['scene']}: "
         f"{args.episodes} episodes, {'stochastic' if args.stochastic else 'deterministic'}"
     )
     table = f"## {title}\n\n{markdown_table(result['eval'], scene.control_dt)}\n"  # fmt: skip

@@ -22,9 +22,10 @@ class AutoReset(brax_base.Wrapper):
     Unlike brax's AutoResetWrapper (which restores the cached first state, so the same start and
     goal come back forever), every reset here draws a new layout from the env's own rng stream.
     The transition's reward, terminated, truncated and metrics are those of the step that ended
-    the episode; after a reset `pipeline_state` holds the new episode's integration state
-    (`STATE_FIELDS`) while its derived arrays are stale until the next step recomputes them; `info["final_obs"]` keeps its last observation for bootstrapping, while `obs`
-    is already the first observation of the next episode.
+    the episode; `info["final_obs"]` keeps its last observation for bootstrapping, while `obs`
+    is already the first observation of the next episode. After a reset `pipeline_state`
+    holds the new episode's integration state (`STATE_FIELDS`); its derived arrays stay stale
+    until the next step recomputes them.
 
     `metrics["episode/<key>"]` hold the finished episode's statistics on the step it ends (and
     zero elsewhere); weight them with `done` to average over episodes.
