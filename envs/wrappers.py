@@ -5,6 +5,7 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 from brax.envs import base as brax_base
+from mujoco import mjx
 
 from envs.nav_env import State
 
@@ -67,9 +68,12 @@ class AutoReset(brax_base.Wrapper):
         # data) are recomputed from it by the next mjx.step, and selecting all of mjx.Data
         # cost a third of the step on the CPU (benchmarks/env_profile.py).
         data, reset_data = nxt.pipeline_state, fresh.pipeline_state
-        data = data.replace(
-            **{f: pick(getattr(reset_data, f), getattr(data, f)) for f in STATE_FIELDS}
-        )
+        if isinstance(data, mjx.Data):
+            data = data.replace(
+                **{f: pick(getattr(reset_data, f), getattr(data, f)) for f in STATE_FIELDS}
+            )
+        else:  # any other pipeline state (the probe tasks have none) is selected whole
+            data = jax.tree.map(pick, reset_data, data)
         return nxt.replace(
             pipeline_state=data,
             obs=pick(fresh.obs, nxt.obs),
