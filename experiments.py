@@ -60,6 +60,8 @@ class ExperimentArgs:
     """Parent folder of the table folders."""
     window: int = 100
     """Moving-average window (episodes) of the convergence rule (docs/metrics.md)."""
+    band: float = 0.1
+    """Band of the convergence rule, as a fraction of the moving average's range."""
     report_only: bool = False
     """Do not train: tabulate the runs that are finished."""
     progress: bool = True
@@ -94,7 +96,7 @@ def train_all(args: ExperimentArgs, algos, root: pathlib.Path) -> None:
 
 
 def report(args: ExperimentArgs, algos, root: pathlib.Path) -> pathlib.Path:
-    rule = ConvergenceRule(window=args.window)
+    rule = ConvergenceRule(window=args.window, band=args.band).validate()
     results, dirs, diverged = [], {}, {}
     for algo in algos:
         for seed in range(args.seeds):
@@ -133,7 +135,8 @@ def report(args: ExperimentArgs, algos, root: pathlib.Path) -> pathlib.Path:
         "Success: test success over each run's final deterministic policy "
         f"({args.eval_episodes} fresh layouts), mean over seeds with a 95% stratified-"
         "bootstrap interval; IQM over seeds; convergence episodes and average converged "
-        f"reward by the rule of docs/metrics.md (window {args.window}), over the runs that "
+        f"reward by the rule of docs/metrics.md (window {args.window}, band {args.band}), over "
+        "the runs that "
         "converged; P(improved SAC > this): probability of improvement in test success "
         "(rliable). The paper's single numbers are beside ours.",
         "",
