@@ -30,8 +30,9 @@ def out(tmp_path_factory):
     return tmp_path_factory.mktemp("runs")
 
 
-@pytest.mark.parametrize("algo", ["sac", "sac_alr"])
-def test_short_run_logs_checkpoints_and_stays_finite(out, algo):
+def test_short_run_logs_checkpoints_and_stays_finite(out):
+    """Plain SAC; improved SAC's two switches are checked by the resume test below."""
+    algo = "sac"
     args = TrainArgs(algo=algo, total_env_steps=480, out=str(out), checkpoint_every=2, **TINY)
     summary = train(args)
     run = out / f"{algo}_empty_s0"
@@ -39,11 +40,8 @@ def test_short_run_logs_checkpoints_and_stays_finite(out, algo):
     assert [r["iteration"] for r in log] == list(range(1, len(log) + 1)) and len(log) == 4
     for key in ("loss/critic", "loss/actor", "alpha", "lr_multiplier", "weight/w1", "env_steps"):
         assert all(np.isfinite(r[key]) for r in log), key
-    if algo == "sac":
-        assert all(r["lr_multiplier"] == 1.0 for r in log)
-        assert all(r["weight/w1"] == pytest.approx(0.5) for r in log)  # fixed weighting
-    else:
-        assert any(r["lr_multiplier"] != 1.0 for r in log)
+    assert all(r["lr_multiplier"] == 1.0 for r in log)
+    assert all(r["weight/w1"] == pytest.approx(0.5) for r in log)  # fixed weighting
     assert sorted(p.name for p in (run / "checkpoints").iterdir() if p.name.isdigit()) == ["2", "4"]
     assert (run / "policy.msgpack").exists()
     final = json.loads((run / "final.json").read_text())
@@ -68,6 +66,7 @@ def test_resume_equals_uninterrupted_run(out):
             k: v for k, v in b.items() if k not in drop
         }
     assert any(r["weight/w1"] != 0.5 for r in whole)  # improved_sac: adaptive weighting
+    assert any(r["lr_multiplier"] != 1.0 for r in whole)  # and adaptive learning rate
     assert (out / "whole" / "policy.msgpack").read_bytes() == (
         out / "split" / "policy.msgpack"
     ).read_bytes()
