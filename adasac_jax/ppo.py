@@ -23,7 +23,7 @@ import jax.numpy as jnp
 import optax
 from flax import struct
 
-from adasac_jax import losses
+from adasac_jax import config_checks, losses
 from adasac_jax.agent import Algorithm, PolicyParams
 from adasac_jax.networks import (
     GaussianActor,
@@ -58,20 +58,12 @@ class PPOConfig:
     ent_coef: float = 0.01
 
     def validate(self) -> PPOConfig:
-        for key in ("num_envs", "steps_per_iteration", "num_minibatches", "update_epochs"):
-            if getattr(self, key) < 1:
-                raise ValueError(f"{key} must be positive, got {getattr(self, key)}")
-        if any(h < 1 for h in self.hidden) or not self.hidden:
-            raise ValueError(f"hidden sizes must be positive, got {self.hidden}")
-        for key in ("learning_rate", "clip_eps", "max_grad_norm"):
-            if not getattr(self, key) > 0:
-                raise ValueError(f"{key} must be > 0, got {getattr(self, key)}")
-        for key in ("gamma", "gae_lambda"):
-            if not 0 <= getattr(self, key) <= 1:
-                raise ValueError(f"{key} must be in [0, 1], got {getattr(self, key)}")
-        for key in ("vf_coef", "ent_coef"):
-            if getattr(self, key) < 0:
-                raise ValueError(f"{key} must be non-negative, got {getattr(self, key)}")
+        config_checks.positive(self, "num_envs", "steps_per_iteration", "num_minibatches",
+                               "update_epochs")  # fmt: skip
+        config_checks.hidden_sizes(self)
+        config_checks.greater_than_zero(self, "learning_rate", "clip_eps", "max_grad_norm")
+        config_checks.in_unit_interval(self, "gamma", "gae_lambda")
+        config_checks.non_negative(self, "vf_coef", "ent_coef")
         rollout = self.num_envs * self.steps_per_iteration
         if rollout % self.num_minibatches:
             raise ValueError(

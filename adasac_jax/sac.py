@@ -20,7 +20,7 @@ import jax.numpy as jnp
 import optax
 from flax import struct
 
-from adasac_jax import losses
+from adasac_jax import config_checks, losses
 from adasac_jax.adaptive_lr import (
     AdaptiveLRConfig,
     AdaptiveLRState,
@@ -62,29 +62,13 @@ class SACConfig:
     """Defaults to -action_size."""
 
     def validate(self) -> SACConfig:
-        for key in ("num_envs", "batch_size", "buffer_size", "grad_updates_per_step",
-                    "steps_per_iteration"):  # fmt: skip
-            if getattr(self, key) < 1:
-                raise ValueError(f"{key} must be positive, got {getattr(self, key)}")
-        if self.learning_starts < 0:
-            raise ValueError(f"learning_starts must be non-negative, got {self.learning_starts}")
-        if any(h < 1 for h in self.hidden) or not self.hidden:
-            raise ValueError(f"hidden sizes must be positive, got {self.hidden}")
-        for key in ("actor_lr", "critic_lr", "alpha_lr", "init_alpha", "tau"):
-            if not getattr(self, key) > 0:
-                raise ValueError(f"{key} must be > 0, got {getattr(self, key)}")
-        if not 0 <= self.gamma <= 1:
-            raise ValueError(f"gamma must be in [0, 1], got {self.gamma}")
-        if self.tau > 1:
-            raise ValueError(f"tau must be in (0, 1], got {self.tau}")
-        if self.batch_size > self.buffer_size:
-            raise ValueError(
-                f"batch_size={self.batch_size} is larger than buffer_size={self.buffer_size}"
-            )
-        if self.num_envs > self.buffer_size:
-            raise ValueError(
-                f"num_envs={self.num_envs} is larger than buffer_size={self.buffer_size}"
-            )
+        config_checks.positive(self, "num_envs", "batch_size", "buffer_size",
+                               "grad_updates_per_step", "steps_per_iteration")  # fmt: skip
+        config_checks.hidden_sizes(self)
+        config_checks.greater_than_zero(self, "actor_lr", "critic_lr", "alpha_lr", "init_alpha",
+                                        "tau")  # fmt: skip
+        config_checks.in_unit_interval(self, "gamma")
+        config_checks.replay(self)
         return self
 
 
