@@ -78,9 +78,19 @@ def load_run(run_dir: pathlib.Path, rule: ConvergenceRule) -> RunResult:
     )
 
 
+def _rliable_estimate(scores, aggregate, reps: int, seed: int) -> tuple[float, float, float]:
+    """Point estimate and 95% stratified-bootstrap interval of `aggregate` over `scores` (a
+    (runs, 1) array, or a pair of them for a comparison), through rliable."""
+    from rliable import library as rly
+
+    np.random.seed(seed)  # rliable draws from numpy's global generator
+    point, interval = rly.get_interval_estimates({"x": scores}, aggregate, reps=reps)
+    low, high = np.ravel(interval["x"])
+    return (float(np.ravel(point["x"])[0]), float(low), float(high))
+
+
 def bootstrap_mean(values: np.ndarray, reps: int = 2000, seed: int = 0) -> tuple[float, ...]:
     """Mean and 95% percentile-bootstrap interval over runs, through rliable (NaNs dropped)."""
-    from rliable import library as rly
     from rliable import metrics
 
     values = np.asarray(values, float)
@@ -89,40 +99,24 @@ def bootstrap_mean(values: np.ndarray, reps: int = 2000, seed: int = 0) -> tuple
         return (math.nan, math.nan, math.nan)
     if values.size == 1:
         return (float(values[0]),) * 3
-    np.random.seed(seed)  # rliable draws from numpy's global generator
-    point, interval = rly.get_interval_estimates(
-        {"x": values[:, None]}, lambda s: np.array([metrics.aggregate_mean(s)]), reps=reps
-    )
-    return (float(point["x"][0]), float(interval["x"][0, 0]), float(interval["x"][1, 0]))
+    return _rliable_estimate(values[:, None], metrics.aggregate_mean, reps, seed)
 
 
 def iqm(values: np.ndarray, reps: int = 2000, seed: int = 0) -> tuple[float, float, float]:
-    from rliable import library as rly
+    """Interquartile mean over runs with its 95% bootstrap interval (rliable)."""
     from rliable import metrics
 
-    values = np.asarray(values, float)[:, None]
-    np.random.seed(seed)
-    point, interval = rly.get_interval_estimates(
-        {"x": values}, lambda s: np.array([metrics.aggregate_iqm(s)]), reps=reps
-    )
-    return (float(point["x"][0]), float(interval["x"][0, 0]), float(interval["x"][1, 0]))
+    return _rliable_estimate(np.asarray(values, float)[:, None], metrics.aggregate_iqm, reps, seed)
 
 
 def probability_of_improvement(
     x: np.ndarray, y: np.ndarray, reps: int = 2000, seed: int = 0
 ) -> tuple[float, float, float]:
     """P(a run of x scores higher than a run of y), with a 95% bootstrap interval (rliable)."""
-    from rliable import library as rly
     from rliable import metrics
 
-    np.random.seed(seed)
-    point, interval = rly.get_interval_estimates(
-        {"xy": (np.asarray(x, float)[:, None], np.asarray(y, float)[:, None])},
-        metrics.probability_of_improvement,
-        reps=reps,
-    )
-    low, high = np.ravel(interval["xy"])
-    return (float(point["xy"]), float(low), float(high))
+    pair = (np.asarray(x, float)[:, None], np.asarray(y, float)[:, None])
+    return _rliable_estimate(pair, metrics.probability_of_improvement, reps, seed)
 
 
 def _fmt(stat: tuple[float, ...], scale: float = 1.0, digits: int = 1) -> str:
