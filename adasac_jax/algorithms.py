@@ -18,6 +18,7 @@ import dataclasses
 
 from adasac_jax.agent import Algorithm
 from adasac_jax.dqn import DQNConfig, make_dqn
+from adasac_jax.parallel import ONE_DEVICE, Shards
 from adasac_jax.ppo import PPOConfig, make_ppo
 from adasac_jax.sac import SACConfig, make_sac
 
@@ -62,8 +63,23 @@ def algorithm_config(algo: str, values: dict):
     return cls(**kwargs).validate()
 
 
-def make_algorithm(algo: str, values: dict, env) -> Algorithm:
-    return FACTORIES[family(algo)](algorithm_config(algo, values), env)
+def check_devices(algo: str, values: dict, devices: int) -> None:
+    """A ValueError naming the numbers unless the config splits evenly over `devices`."""
+    if devices < 1:
+        raise ValueError(f"devices must be positive, got {devices}")
+    config = algorithm_config(algo, values)
+    shards = Shards(count=devices)
+    if isinstance(config, PPOConfig):
+        config.local_batch(shards)
+        return
+    shards.local(config.num_envs, "num_envs")
+    shards.local(config.batch_size, "batch_size")
+
+
+def make_algorithm(algo: str, values: dict, env, shards: Shards = ONE_DEVICE) -> Algorithm:
+    """The algorithm's functions; with `shards.count > 1`, one device's part of a
+    data-parallel program (run them with adasac_jax.parallel.data_parallel)."""
+    return FACTORIES[family(algo)](algorithm_config(algo, values), env, shards)
 
 
 # Presets give every training field of an algorithm family a value; flags override them.

@@ -12,6 +12,7 @@ averaging.
 from __future__ import annotations
 
 import dataclasses
+import functools
 from typing import Any
 
 import jax
@@ -21,11 +22,12 @@ from flax import struct
 
 from adasac_jax import config_checks, losses
 from adasac_jax.agent import Algorithm, PolicyParams
-from adasac_jax.buffer import BufferState, Transition, buffer_init, buffer_sample
+from adasac_jax.buffer import BufferState, Transition, buffer_init, buffer_rows, buffer_sample
 from adasac_jax.gradients import gradient_step
 from adasac_jax.networks import QNetwork
 from adasac_jax.normalizer import RunningStats, normalize, stats_init
 from adasac_jax.offpolicy import example_transition, make_collector, make_prefill
+from adasac_jax.parallel import ONE_DEVICE, Shards, row_keys
 from adasac_jax.rollout import Counters, all_finite, counters_init, summarise_steps
 
 
@@ -98,9 +100,13 @@ def epsilon(hyper: DQNHyperparams, env_steps: jax.Array) -> jax.Array:
     return hyper.eps_start + frac * (hyper.eps_end - hyper.eps_start)
 
 
-def make_dqn(config: DQNConfig, env) -> Algorithm:
-    """Builds deep Q-learning for `env` (auto-resetting, with a `discrete_actions` table)."""
+def make_dqn(config: DQNConfig, env, shards: Shards = ONE_DEVICE) -> Algorithm:
+    """Builds deep Q-learning for `env` (auto-resetting, with a `discrete_actions` table);
+    `shards` as in make_sac."""
     cfg = config.validate()
+    local_envs = shards.local(cfg.num_envs, "num_envs")
+    shards.local(cfg.batch_size, "batch_size")
+    buffer_capacity = buffer_rows(cfg.buffer_size, cfg.num_envs) * local_envs
     table = jnp.asarray(env.discrete_actions, jnp.float32)
     num_actions = table.shape[0]
     obs_size = env.observation_size
@@ -116,15 +122,20 @@ def make_dqn(config: DQNConfig, env) -> Algorithm:
     def greedy(params: PolicyParams, obs):
         return jnp.argmax(q_net.apply(params.actor, observe(params.obs_stats, obs)), axis=-1)
 
-    def explore(index, key, eps):
-        k_coin, k_random = jax.random.split(key)
-        random = jax.random.randint(k_random, index.shape, 0, num_actions)
-        return jnp.where(jax.random.uniform(k_coin, index.shape) < eps, random, index)
+    def explore(index, keys, eps):
+        """Epsilon-greedy over a batch of greedy indices, one key per row."""
+
+        def one(index, key):
+            k_coin, k_random = jax.random.split(key)
+            random = jax.random.randint(k_random, (), 0, num_actions)
+            return jnp.where(jax.random.uniform(k_coin) < eps, random, index)
+
+        return jax.vmap(one)(index, keys)
 
     def policy(params: PolicyParams, obs, key, deterministic: bool = False):
         index = greedy(params, obs)
         if not deterministic:
-            index = explore(index, key, cfg.eps_end)
+            index = explore(index, row_keys(key, index.shape[0]), cfg.eps_end)
         return table[index]
 
     def init(key) -> DQNState:
@@ -135,8 +146,10 @@ def make_dqn(config: DQNConfig, env) -> Algorithm:
             target_q_params=q_params,
             opt_state=optimizer.init(q_params),
             obs_stats=stats_init(obs_size),
-            buffer=buffer_init(cfg.buffer_size, example_transition(obs_size, (), jnp.int32)),
-            env_state=jax.vmap(env.reset)(jax.random.split(k_env, cfg.num_envs)),
+            buffer=buffer_init(
+                buffer_capacity, local_envs, example_transition(obs_size, (), jnp.int32)
+            ),
+            env_state=jax.vmap(env.reset)(shards.row_keys(k_env, local_envs)),
             key=key,
             hyper=DQNHyperparams(
                 gamma=jnp.asarray(cfg.gamma, jnp.float32),
@@ -148,10 +161,11 @@ def make_dqn(config: DQNConfig, env) -> Algorithm:
             counters=counters_init(),
         )
 
-    collect = make_collector(env, cfg.num_envs, cfg.normalize_obs)
+    collect = make_collector(env, cfg.num_envs, cfg.normalize_obs, shards)
 
     def random_action(key):
-        index = jax.random.randint(key, (cfg.num_envs,), 0, num_actions)
+        draw = functools.partial(jax.random.randint, shape=(), minval=0, maxval=num_actions)
+        index = jax.vmap(draw)(shards.row_keys(key, local_envs))
         return table[index], index
 
     prefill = make_prefill(collect, cfg.num_envs, cfg.learning_starts, random_action)
@@ -168,9 +182,9 @@ def make_dqn(config: DQNConfig, env) -> Algorithm:
         return losses.td_loss(q, target), q.mean()
 
     def update(state: DQNState, key) -> tuple[DQNState, dict]:
-        batch = buffer_sample(state.buffer, key, cfg.batch_size)
+        batch = buffer_sample(state.buffer, key, cfg.batch_size, shards)
         loss, q_mean, q_params, opt_state = gradient_step(
-            loss_fn, state.q_params, state.opt_state, optimizer, state, batch
+            loss_fn, state.q_params, state.opt_state, optimizer, state, batch, shards=shards
         )
         state = state.replace(
             q_params=q_params,
@@ -182,7 +196,8 @@ def make_dqn(config: DQNConfig, env) -> Algorithm:
     def train_step(state: DQNState, _) -> tuple[DQNState, tuple[dict, dict]]:
         key, k_act, k_update = jax.random.split(state.key, 3)
         eps = epsilon(state.hyper, state.counters.env_steps)
-        index = explore(greedy(state.policy_params, state.env_state.obs), k_act, eps)
+        keys = shards.row_keys(k_act, local_envs)
+        index = explore(greedy(state.policy_params, state.env_state.obs), keys, eps)
         state, step_stats = collect(state.replace(key=key), table[index], index)
         keys = jax.random.split(k_update, cfg.grad_updates_per_step)
         state, update_metrics = jax.lax.scan(update, state, keys)
@@ -192,8 +207,8 @@ def make_dqn(config: DQNConfig, env) -> Algorithm:
         state, (step_stats, update_metrics) = jax.lax.scan(
             train_step, state, None, length=cfg.steps_per_iteration
         )
-        metrics = {k: v.mean() for k, v in update_metrics.items()}
-        metrics.update(summarise_steps(step_stats))
+        metrics = shards.mean({k: v.mean() for k, v in update_metrics.items()})
+        metrics.update(summarise_steps(step_stats, shards))
         counters = state.counters.replace(
             iteration=state.counters.iteration + 1,
             grad_steps=state.counters.grad_steps

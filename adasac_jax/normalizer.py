@@ -6,6 +6,8 @@ import jax
 import jax.numpy as jnp
 from flax import struct
 
+from adasac_jax.parallel import ONE_DEVICE, Shards
+
 
 @struct.dataclass
 class RunningStats:
@@ -18,11 +20,16 @@ def stats_init(size: int) -> RunningStats:
     return RunningStats(mean=jnp.zeros(size), var=jnp.ones(size), count=jnp.zeros(()))
 
 
-def stats_update(stats: RunningStats, batch: jax.Array) -> RunningStats:
-    """Merges a batch (N, size) into the running statistics (Chan et al. parallel update)."""
-    n = batch.shape[0]
-    batch_mean = batch.mean(0)
-    batch_var = batch.var(0)
+def stats_update(
+    stats: RunningStats, batch: jax.Array, shards: Shards = ONE_DEVICE
+) -> RunningStats:
+    """Merges a batch (N, size) into the running statistics (Chan et al. parallel update).
+
+    Under data parallelism `batch` is this device's share: the moments are those of every
+    device's batch together, so the statistics stay identical across devices.
+    """
+    n = batch.shape[0] * shards.count
+    batch_mean, batch_var = shards.moments(batch)
     total = stats.count + n
     delta = batch_mean - stats.mean
     mean = stats.mean + delta * n / total

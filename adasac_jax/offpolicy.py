@@ -10,15 +10,19 @@ import jax.numpy as jnp
 
 from adasac_jax.buffer import Transition, buffer_add
 from adasac_jax.normalizer import stats_update
+from adasac_jax.parallel import ONE_DEVICE, Shards
 from adasac_jax.rollout import step_statistics
 
 
-def make_collector(env, num_envs: int, normalize_obs: bool) -> Callable:
+def make_collector(
+    env, num_envs: int, normalize_obs: bool, shards: Shards = ONE_DEVICE
+) -> Callable:
     """Returns `collect(state, env_action, stored_action) -> (state, step_stats)`.
 
     Steps every env once with `env_action`, stores the transitions (with `stored_action`, for
     example a discrete index) in `state.buffer`, updates the observation statistics and the
-    counters. `state` has fields env_state, buffer, obs_stats and counters.
+    counters. `state` has fields env_state, buffer, obs_stats and counters. `num_envs` counts
+    every device's envs; `state.env_state` holds this device's.
     """
     step_batch = jax.vmap(env.step)
 
@@ -33,10 +37,12 @@ def make_collector(env, num_envs: int, normalize_obs: bool) -> Callable:
             terminated=nxt.terminated,
             truncated=nxt.truncated,
         )
-        stats = stats_update(state.obs_stats, env_state.obs) if normalize_obs else state.obs_stats
+        stats = state.obs_stats
+        if normalize_obs:
+            stats = stats_update(stats, env_state.obs, shards)
         counters = state.counters.replace(
             env_steps=state.counters.env_steps + num_envs,
-            episodes=state.counters.episodes + nxt.done.sum().astype(jnp.int32),
+            episodes=state.counters.episodes + shards.sum(nxt.done.sum().astype(jnp.int32)),
         )
         state = state.replace(
             env_state=nxt,

@@ -16,6 +16,7 @@ log-probability would not be that of the executed action.
 from __future__ import annotations
 
 import dataclasses
+import functools
 from typing import Any
 
 import jax
@@ -32,6 +33,7 @@ from adasac_jax.networks import (
     tanh_gaussian_log_prob,
 )
 from adasac_jax.normalizer import RunningStats, normalize, stats_init, stats_update
+from adasac_jax.parallel import ONE_DEVICE, Shards
 from adasac_jax.rollout import Counters, all_finite, counters_init, step_statistics, summarise_steps
 
 
@@ -64,13 +66,20 @@ class PPOConfig:
         config_checks.greater_than_zero(self, "learning_rate", "clip_eps", "max_grad_norm")
         config_checks.in_unit_interval(self, "gamma", "gae_lambda")
         config_checks.non_negative(self, "vf_coef", "ent_coef")
-        rollout = self.num_envs * self.steps_per_iteration
+        self.local_batch()
+        return self
+
+    def local_batch(self, shards: Shards = ONE_DEVICE) -> int:
+        """Samples per device and rollout; an error unless minibatches split it evenly."""
+        local_envs = shards.local(self.num_envs, "num_envs")
+        rollout = local_envs * self.steps_per_iteration
         if rollout % self.num_minibatches:
+            per_device = f" / {shards.count} devices" if shards.count > 1 else ""
             raise ValueError(
-                f"num_envs * steps_per_iteration = {rollout} is not divisible by "
+                f"num_envs * steps_per_iteration{per_device} = {rollout} is not divisible by "
                 f"num_minibatches={self.num_minibatches}"
             )
-        return self
+        return rollout
 
 
 @struct.dataclass
@@ -98,6 +107,8 @@ class Rollout:
     reward: jax.Array
     terminated: jax.Array
     done: jax.Array
+    row: jax.Array
+    """Global id of the sample (step * num_envs + env): keys its entropy-estimate noise."""
 
 
 @struct.dataclass
@@ -116,9 +127,14 @@ class PPOState:
         return PolicyParams(actor=self.actor_params, obs_stats=self.obs_stats)
 
 
-def make_ppo(config: PPOConfig, env) -> Algorithm:
-    """Builds PPO for `env` (an auto-resetting env with brax's interface)."""
+def make_ppo(config: PPOConfig, env, shards: Shards = ONE_DEVICE) -> Algorithm:
+    """Builds PPO for `env` (an auto-resetting env with brax's interface); `shards` as in
+    make_sac. Under data parallelism each device shuffles its own envs' samples into its
+    share of every minibatch, so with more than one minibatch the minibatches (not their
+    distribution) depend on the device count."""
     cfg = config.validate()
+    local_envs = shards.local(cfg.num_envs, "num_envs")
+    local_batch = cfg.local_batch(shards)
     action_size = env.action_size
     obs_size = env.observation_size
     actor = GaussianActor(hidden=cfg.hidden, action_size=action_size)
@@ -129,7 +145,7 @@ def make_ppo(config: PPOConfig, env) -> Algorithm:
     )
     step_batch = jax.vmap(env.step)
     batch_size = cfg.num_envs * cfg.steps_per_iteration
-    minibatch_size = batch_size // cfg.num_minibatches
+    minibatch_size = local_batch // cfg.num_minibatches
 
     def observe(stats, obs):
         return normalize(stats if cfg.normalize_obs else None, obs)
@@ -149,7 +165,7 @@ def make_ppo(config: PPOConfig, env) -> Algorithm:
             value_params=params["value"],
             opt_state=optimizer.init(params),
             obs_stats=stats_init(obs_size),
-            env_state=jax.vmap(env.reset)(jax.random.split(k_env, cfg.num_envs)),
+            env_state=jax.vmap(env.reset)(shards.row_keys(k_env, local_envs)),
             key=key,
             hyper=PPOHyperparams(
                 gamma=jnp.asarray(cfg.gamma, jnp.float32),
@@ -161,11 +177,13 @@ def make_ppo(config: PPOConfig, env) -> Algorithm:
             counters=counters_init(),
         )
 
-    def rollout_step(carry, key):
+    def rollout_step(carry, xs):
         env_state, state = carry
+        step_index, key = xs
         obs = observe(state.obs_stats, env_state.obs)
         mean, log_std = actor.apply(state.actor_params, obs)
-        u = mean + jnp.exp(log_std) * jax.random.normal(key, mean.shape)
+        normal = functools.partial(jax.random.normal, shape=(action_size,))
+        u = mean + jnp.exp(log_std) * jax.vmap(normal)(shards.row_keys(key, local_envs))
         nxt = step_batch(env_state, jnp.tanh(u))
         final_obs = observe(state.obs_stats, nxt.info["final_obs"])
         step = Rollout(
@@ -177,6 +195,7 @@ def make_ppo(config: PPOConfig, env) -> Algorithm:
             reward=nxt.reward,
             terminated=nxt.terminated,
             done=nxt.done,
+            row=step_index * cfg.num_envs + shards.rows(local_envs),
         )
         return (nxt, state), (step, step_statistics(nxt))
 
@@ -184,8 +203,9 @@ def make_ppo(config: PPOConfig, env) -> Algorithm:
         obs = observe(state.obs_stats, mb.obs)
         mean, log_std = actor.apply(params["actor"], obs)
         log_prob = tanh_gaussian_log_prob(mean, log_std, mb.raw_action)
-        if cfg.normalize_advantages:
-            advantage = (advantage - advantage.mean()) / (advantage.std() + 1e-8)
+        if cfg.normalize_advantages:  # over the minibatch of every device
+            adv_mean, adv_var = shards.moments(advantage)
+            advantage = (advantage - adv_mean) / (jnp.sqrt(adv_var) + 1e-8)
         hyper = state.hyper
         policy_loss, stats = losses.clipped_surrogate(
             log_prob, mb.log_prob, advantage, hyper.clip_eps
@@ -194,7 +214,8 @@ def make_ppo(config: PPOConfig, env) -> Algorithm:
         v_loss = losses.value_loss(
             value, mb.value, target, hyper.clip_eps if cfg.clip_value else None
         )
-        entropy = tanh_gaussian_entropy(mean, log_std, key).mean()
+        keys = jax.vmap(jax.random.fold_in, in_axes=(None, 0))(key, mb.row)
+        entropy = jax.vmap(tanh_gaussian_entropy)(mean, log_std, keys).mean()
         total = policy_loss + hyper.vf_coef * v_loss - hyper.ent_coef * entropy
         return total, {
             "loss/policy": policy_loss,
@@ -209,6 +230,7 @@ def make_ppo(config: PPOConfig, env) -> Algorithm:
         (loss, aux), grads = jax.value_and_grad(loss_fn, has_aux=True)(
             params, state, mb, advantage, target, key
         )
+        loss, grads = shards.mean((loss, grads))
         updates, opt_state = optimizer.update(grads, opt_state, params)
         params = optax.apply_updates(params, updates)
         return (params, opt_state, state), {"loss/total": loss, **aux}
@@ -216,7 +238,7 @@ def make_ppo(config: PPOConfig, env) -> Algorithm:
     def epoch(carry, key):
         k_perm, k_ent = jax.random.split(key)
         data = carry[3]
-        order = jax.random.permutation(k_perm, batch_size)
+        order = jax.random.permutation(jax.random.fold_in(k_perm, shards.index()), local_batch)
         shuffled = jax.tree.map(
             lambda x: x[order].reshape(cfg.num_minibatches, minibatch_size, *x.shape[1:]), data
         )
@@ -226,17 +248,18 @@ def make_ppo(config: PPOConfig, env) -> Algorithm:
 
     def train_iteration(state: PPOState) -> tuple[PPOState, dict]:
         key, k_roll, k_update = jax.random.split(state.key, 3)
+        steps = jnp.arange(cfg.steps_per_iteration)
         (env_state, _), (rollout, step_stats) = jax.lax.scan(
             rollout_step,
             (state.env_state, state),
-            jax.random.split(k_roll, cfg.steps_per_iteration),
+            (steps, jax.random.split(k_roll, cfg.steps_per_iteration)),
         )
         hyper = state.hyper
         advantage, target = losses.gae(
             rollout.reward, rollout.value, rollout.next_value, rollout.terminated,
             rollout.done, hyper.gamma, hyper.gae_lambda,
         )  # fmt: skip
-        flat = jax.tree.map(lambda x: x.reshape(batch_size, *x.shape[2:]), rollout)
+        flat = jax.tree.map(lambda x: x.reshape(local_batch, *x.shape[2:]), rollout)
         data = (flat, advantage.reshape(-1), target.reshape(-1))
         params = {"actor": state.actor_params, "value": state.value_params}
         (params, opt_state, _, _), update_metrics = jax.lax.scan(
@@ -246,11 +269,11 @@ def make_ppo(config: PPOConfig, env) -> Algorithm:
         )
         stats = state.obs_stats
         if cfg.normalize_obs:  # for the next rollout; this update used the rollout's own stats
-            stats = stats_update(stats, flat.obs)
+            stats = stats_update(stats, flat.obs, shards)
         counters = state.counters.replace(
             iteration=state.counters.iteration + 1,
             env_steps=state.counters.env_steps + batch_size,
-            episodes=state.counters.episodes + rollout.done.sum().astype(jnp.int32),
+            episodes=state.counters.episodes + shards.sum(rollout.done.sum().astype(jnp.int32)),
             grad_steps=state.counters.grad_steps + cfg.update_epochs * cfg.num_minibatches,
         )
         state = state.replace(
@@ -262,12 +285,12 @@ def make_ppo(config: PPOConfig, env) -> Algorithm:
             key=key,
             counters=counters,
         )
-        metrics = {k: v.mean() for k, v in update_metrics.items()}
-        metrics.update(summarise_steps(step_stats))
+        metrics = shards.mean({k: v.mean() for k, v in update_metrics.items()})
+        metrics.update(summarise_steps(step_stats, shards))
         metrics.update(
             {
-                "value_mean": rollout.value.mean(),
-                "advantage_std": advantage.std(),
+                "value_mean": shards.mean(rollout.value.mean()),
+                "advantage_std": jnp.sqrt(shards.moments(advantage.reshape(-1))[1]),
                 "env_steps": counters.env_steps,
                 "episodes": counters.episodes,
                 "grad_steps": counters.grad_steps,

@@ -6,6 +6,7 @@ import jax
 import jax.numpy as jnp
 from flax import struct
 
+from adasac_jax.parallel import ONE_DEVICE, Shards
 from envs.wrappers import EPISODE_KEYS
 
 WEIGHT_KEYS = ("weight/w1", "weight/w2", "weight/w3")
@@ -36,19 +37,23 @@ def step_statistics(env_state) -> dict[str, jax.Array]:
     return out
 
 
-def summarise_steps(stats: dict[str, jax.Array]) -> dict[str, jax.Array]:
-    """Turns stacked `step_statistics` (leading axis = steps) into iteration metrics.
+def summarise_steps(
+    stats: dict[str, jax.Array], shards: Shards = ONE_DEVICE
+) -> dict[str, jax.Array]:
+    """Turns stacked `step_statistics` (leading axis = steps) into iteration metrics, over
+    every device's envs.
 
     Episode means are over the episodes that finished this iteration (NaN if none did).
     """
-    episodes = stats["episodes"].sum()
+    sums = shards.sum({k: v.sum() for k, v in stats.items() if k not in WEIGHT_KEYS})
+    episodes = sums["episodes"]
     out = {"episodes_finished": episodes}
     for key in EPISODE_KEYS:
-        total = stats[f"episode_sum/{key}"].sum()
+        total = sums[f"episode_sum/{key}"]
         out[f"episode/{key}"] = jnp.where(episodes > 0, total / jnp.maximum(episodes, 1), jnp.nan)
     for key in WEIGHT_KEYS:
         if key in stats:
-            out[key] = stats[key].mean()
+            out[key] = shards.mean(stats[key].mean())
     return out
 
 

@@ -13,6 +13,7 @@ The caller jits them (donating the state) and decides how to loop, log and check
 from __future__ import annotations
 
 import dataclasses
+import functools
 from typing import Any
 
 import jax
@@ -28,11 +29,12 @@ from adasac_jax.adaptive_lr import (
     adaptive_lr_update,
 )
 from adasac_jax.agent import Algorithm, PolicyParams
-from adasac_jax.buffer import BufferState, Transition, buffer_init, buffer_sample
+from adasac_jax.buffer import BufferState, Transition, buffer_init, buffer_rows, buffer_sample
 from adasac_jax.gradients import gradient_step
 from adasac_jax.networks import GaussianActor, TwinCritic, tanh_gaussian_sample
 from adasac_jax.normalizer import RunningStats, normalize, stats_init
 from adasac_jax.offpolicy import example_transition, make_collector, make_prefill
+from adasac_jax.parallel import ONE_DEVICE, Shards
 from adasac_jax.rollout import Counters, all_finite, counters_init, summarise_steps
 
 
@@ -105,9 +107,14 @@ class SACState:
         return PolicyParams(actor=self.actor_params, obs_stats=self.obs_stats)
 
 
-def make_sac(config: SACConfig, env) -> Algorithm:
-    """Builds SAC for `env` (an auto-resetting env with brax's interface)."""
+def make_sac(config: SACConfig, env, shards: Shards = ONE_DEVICE) -> Algorithm:
+    """Builds SAC for `env` (an auto-resetting env with brax's interface); with
+    `shards.count > 1` the functions are one device's part of a data-parallel program
+    (adasac_jax/parallel.py): num_envs, batch_size and buffer_size count every device's."""
     cfg = config.validate()
+    local_envs = shards.local(cfg.num_envs, "num_envs")
+    shards.local(cfg.batch_size, "batch_size")
+    buffer_capacity = buffer_rows(cfg.buffer_size, cfg.num_envs) * local_envs
     action_size = env.action_size
     obs_size = env.observation_size
     actor = GaussianActor(hidden=cfg.hidden, action_size=action_size)
@@ -127,6 +134,15 @@ def make_sac(config: SACConfig, env) -> Algorithm:
             return jnp.tanh(mean)
         return tanh_gaussian_sample(mean, log_std, key)[0]
 
+    def act(params: PolicyParams, obs, key):
+        """Training's exploration: the policy with one key per env (see parallel.py)."""
+        return jax.vmap(policy, in_axes=(None, 0, 0))(params, obs, shards.row_keys(key, local_envs))
+
+    def sample(mean, log_std, key):
+        """tanh-Gaussian samples of a batch, one key per batch row."""
+        keys = shards.row_keys(key, mean.shape[0])
+        return jax.vmap(tanh_gaussian_sample)(mean, log_std, keys)
+
     def init(key) -> SACState:
         k_actor, k_critic, k_env, key = jax.random.split(key, 4)
         dummy_obs = jnp.zeros((1, obs_size))
@@ -145,8 +161,8 @@ def make_sac(config: SACConfig, env) -> Algorithm:
             alpha_opt_state=alpha_opt.init(log_alpha),
             lr=adaptive_lr_init(),
             obs_stats=stats_init(obs_size),
-            buffer=buffer_init(cfg.buffer_size, example),
-            env_state=reset_batch(jax.random.split(k_env, cfg.num_envs)),
+            buffer=buffer_init(buffer_capacity, local_envs, example),
+            env_state=reset_batch(shards.row_keys(k_env, local_envs)),
             key=key,
             hyper=SACHyperparams(
                 actor_lr=jnp.asarray(cfg.actor_lr, jnp.float32),
@@ -157,10 +173,11 @@ def make_sac(config: SACConfig, env) -> Algorithm:
             counters=counters_init(),
         )
 
-    collect = make_collector(env, cfg.num_envs, cfg.normalize_obs)
+    collect = make_collector(env, cfg.num_envs, cfg.normalize_obs, shards)
 
     def random_action(key):
-        action = jax.random.uniform(key, (cfg.num_envs, action_size), minval=-1, maxval=1)
+        uniform = functools.partial(jax.random.uniform, shape=(action_size,), minval=-1, maxval=1)
+        action = jax.vmap(uniform)(shards.row_keys(key, local_envs))
         return action, action
 
     prefill = make_prefill(collect, cfg.num_envs, cfg.learning_starts, random_action)
@@ -170,7 +187,7 @@ def make_sac(config: SACConfig, env) -> Algorithm:
         obs = observe(state.obs_stats, batch.obs)
         next_obs = observe(state.obs_stats, batch.next_obs)
         mean, log_std = actor.apply(state.actor_params, next_obs)
-        next_action, next_log_prob = tanh_gaussian_sample(mean, log_std, key)
+        next_action, next_log_prob = sample(mean, log_std, key)
         next_q = critic.apply(state.target_critic_params, next_obs, next_action).min(0)
         target = losses.soft_td_target(
             batch.reward, batch.terminated, next_q, next_log_prob, state.hyper.gamma, alpha
@@ -181,7 +198,7 @@ def make_sac(config: SACConfig, env) -> Algorithm:
     def actor_loss_fn(actor_params, state: SACState, obs, key):
         alpha = jnp.exp(state.log_alpha)
         mean, log_std = actor.apply(actor_params, obs)
-        action, log_prob = tanh_gaussian_sample(mean, log_std, key)
+        action, log_prob = sample(mean, log_std, key)
         q = critic.apply(state.critic_params, obs, action).min(0)
         return losses.actor_loss(q, log_prob, alpha), log_prob
 
@@ -190,21 +207,22 @@ def make_sac(config: SACConfig, env) -> Algorithm:
 
     def update(state: SACState, key) -> tuple[SACState, dict]:
         k_batch, k_critic, k_actor = jax.random.split(key, 3)
-        batch = buffer_sample(state.buffer, k_batch, cfg.batch_size)
+        batch = buffer_sample(state.buffer, k_batch, cfg.batch_size, shards)
         c_loss, c_aux, critic_params, critic_opt_state = gradient_step(
             critic_loss_fn, state.critic_params, state.critic_opt_state, critic_opt,
-            state, batch, k_critic,
+            state, batch, k_critic, shards=shards,
         )  # fmt: skip
         state = state.replace(critic_params=critic_params, critic_opt_state=critic_opt_state)
         obs = observe(state.obs_stats, batch.obs)
         a_loss, log_prob, actor_params, actor_opt_state = gradient_step(
-            actor_loss_fn, state.actor_params, state.actor_opt_state, actor_opt, state, obs, k_actor
-        )
+            actor_loss_fn, state.actor_params, state.actor_opt_state, actor_opt, state, obs,
+            k_actor, shards=shards,
+        )  # fmt: skip
         log_alpha, alpha_opt_state = state.log_alpha, state.alpha_opt_state
         if cfg.learn_alpha:
             _, _, log_alpha, alpha_opt_state = gradient_step(
                 alpha_loss_fn, log_alpha, alpha_opt_state, alpha_opt, log_prob,
-                state.hyper.target_entropy,
+                state.hyper.target_entropy, shards=shards,
             )  # fmt: skip
         state = state.replace(
             actor_params=actor_params,
@@ -226,7 +244,7 @@ def make_sac(config: SACConfig, env) -> Algorithm:
 
     def train_step(state: SACState, _) -> tuple[SACState, tuple[dict, dict]]:
         key, k_act, k_update = jax.random.split(state.key, 3)
-        action = policy(state.policy_params, state.env_state.obs, k_act)
+        action = act(state.policy_params, state.env_state.obs, k_act)
         state, step_stats = collect(state.replace(key=key), action, action)
         keys = jax.random.split(k_update, cfg.grad_updates_per_step)
         state, update_metrics = jax.lax.scan(update, state, keys)
@@ -236,8 +254,8 @@ def make_sac(config: SACConfig, env) -> Algorithm:
         state, (step_stats, update_metrics) = jax.lax.scan(
             train_step, state, None, length=cfg.steps_per_iteration
         )
-        metrics = {k: v.mean() for k, v in update_metrics.items()}
-        metrics.update(summarise_steps(step_stats))
+        metrics = shards.mean({k: v.mean() for k, v in update_metrics.items()})
+        metrics.update(summarise_steps(step_stats, shards))
         lr = state.lr
         actor_opt_state = state.actor_opt_state
         if cfg.adaptive_lr:

@@ -16,10 +16,11 @@ import numpy as np
 from tqdm import tqdm
 
 import envs
+from adasac_jax import parallel
 from adasac_jax.algorithms import (
     ALGORITHMS,
     TRAIN_FIELDS,
-    algorithm_config,
+    check_devices,
     family,
     make_algorithm,
     preset_values,
@@ -113,6 +114,16 @@ class TrainArgs:
     """PPO: clip the value update around the rollout's values."""
     normalize_obs: bool = True
     """Normalise observations with running statistics."""
+    devices: int | None = None
+    """Devices to split the envs, the replay buffer and each batch over (data parallelism;
+    num_envs and batch_size must divide by it). Default: every device JAX sees."""
+    coordinator_address: str | None = None
+    """Multi-host: host:port of process 0 for jax.distributed (also taken from
+    JAX_COORDINATOR_ADDRESS, or detected under SLURM / Open MPI)."""
+    num_processes: int | None = None
+    """Multi-host: number of processes (with --coordinator-address)."""
+    process_id: int | None = None
+    """Multi-host: this process's index (with --coordinator-address)."""
     eval_episodes: int = 100
     """Deterministic test episodes at the end, on fresh layouts never used in training."""
     checkpoint_every: int = 20
@@ -154,10 +165,20 @@ def resolve(args: TrainArgs) -> dict:
         eval_episodes=args.eval_episodes,
         checkpoint_every=args.checkpoint_every,
         checkpoint_buffer=args.checkpoint_buffer,
+        devices=jax.device_count() if args.devices is None else args.devices,
     )
     cfg["hidden"] = tuple(cfg["hidden"])
     validate(cfg)
+    check_available_devices(cfg)
     return cfg
+
+
+def check_available_devices(cfg: dict) -> None:
+    if cfg["devices"] > jax.device_count():
+        raise ValueError(
+            f"devices={cfg['devices']} but JAX sees {jax.device_count()} "
+            f"{jax.default_backend()} device(s)"
+        )
 
 
 def validate(cfg: dict) -> None:
@@ -171,7 +192,7 @@ def validate(cfg: dict) -> None:
             raise ValueError(f"{key} must be positive, got {cfg[key]}")
     if cfg.get("algo") not in ALGORITHMS:
         raise ValueError(f"unknown algorithm {cfg.get('algo')!r} in the run's config")
-    algorithm_config(cfg["algo"], cfg)
+    check_devices(cfg["algo"], cfg, cfg["devices"])
     scene_config(cfg)
 
 
@@ -189,6 +210,7 @@ def read_config(run_dir: str | pathlib.Path) -> dict:
     try:
         cfg = json.loads(path.read_text())
         cfg["hidden"] = tuple(cfg["hidden"])
+        cfg.setdefault("devices", 1)  # runs before data parallelism (0.3)
     except (json.JSONDecodeError, KeyError, TypeError) as err:
         raise CheckpointError(f"{path} is corrupt ({type(err).__name__}: {err})") from err
     return cfg
@@ -275,22 +297,38 @@ def open_run(args: TrainArgs) -> tuple[pathlib.Path, dict, bool]:
         for key in ("total_episodes", "total_env_steps"):  # a resume may extend the budget
             if getattr(args, key) is not None:
                 cfg[key] = getattr(args, key)
+        if args.devices is not None and args.devices != cfg["devices"]:
+            raise ValueError(
+                f"{run_dir} was trained on {cfg['devices']} device(s); resume it with "
+                f"--devices {cfg['devices']}, not {args.devices}"
+            )
         validate(cfg)
+        check_available_devices(cfg)
         return run_dir, cfg, True
     cfg = resolve(args)
     run_dir = pathlib.Path(args.out) / (args.name or f"{cfg['algo']}_{cfg['scene']}_s{cfg['seed']}")
-    if run_dir.exists():
-        raise FileExistsError(
-            f"run directory {run_dir} already exists; pass --resume {run_dir} or another --name"
-        )
-    run_dir.mkdir(parents=True)
-    _atomic_write(run_dir / "config.json", json.dumps(cfg, indent=2).encode())
+    if is_writer():
+        if run_dir.exists():
+            raise FileExistsError(
+                f"run directory {run_dir} already exists; pass --resume {run_dir} or another --name"
+            )
+        run_dir.mkdir(parents=True)
+        _atomic_write(run_dir / "config.json", json.dumps(cfg, indent=2).encode())
+    parallel.sync_processes("run directory created")
     return run_dir, cfg, False
+
+
+def is_writer() -> bool:
+    """Only process 0 writes logs, the config and the final policy (orbax coordinates the
+    checkpoints of every process itself)."""
+    return jax.process_index() == 0
 
 
 def train(args: TrainArgs) -> dict:
     """Runs (or resumes) training and the final evaluation; returns the final summary."""
+    parallel.initialize_distributed(args.coordinator_address, args.num_processes, args.process_id)
     run_dir, cfg, resuming = open_run(args)
+    writer = is_writer()
     scene = scene_config(cfg)
     algo, init, prefill, iterate = _compiled(json.dumps(_program_key(cfg), sort_keys=True))
     checkpointer = Checkpointer(run_dir, with_buffer=cfg["checkpoint_buffer"])
@@ -303,17 +341,22 @@ def train(args: TrainArgs) -> dict:
             state = prefill(state)
         rows = _read_metrics(metrics_path, int(state.counters.iteration))
         wall_offset = rows[-1]["wall_time"] if rows else 0.0
-        _atomic_write(metrics_path, "".join(json.dumps(r) + "\n" for r in rows).encode())
+        if writer:
+            _atomic_write(metrics_path, "".join(json.dumps(r) + "\n" for r in rows).encode())
     else:
-        metrics_path.unlink(missing_ok=True)
+        if writer:
+            metrics_path.unlink(missing_ok=True)
         state = prefill(state)
 
     start = time.perf_counter() - wall_offset
     total = cfg["total_env_steps"] or cfg["total_episodes"]
     unit = "env_steps" if cfg["total_env_steps"] else "episodes"
-    bar = tqdm(total=total, unit=unit.replace("_", " "), disable=not args.progress, smoothing=0.1)
+    bar = tqdm(
+        total=total, unit=unit.replace("_", " "), disable=not (args.progress and writer),
+        smoothing=0.1,
+    )  # fmt: skip
     bar.update(min(int(getattr(state.counters, unit)), total))
-    with metrics_path.open("a") as log:
+    with metrics_path.open("a") if writer else open(os.devnull, "w") as log:
         while not budget_reached(cfg, state.counters):
             before = int(state.counters.env_steps)
             tic = time.perf_counter()
@@ -346,18 +389,19 @@ def train(args: TrainArgs) -> dict:
     if checkpointer.latest_step() != iteration:
         checkpointer.save(iteration, state)
     checkpointer.close()
-    _atomic_write(run_dir / "policy.msgpack", policy_bytes(cfg["algo"], state.policy_params))
+    params = jax.device_get(state.policy_params)  # replicated over devices: one host copy
+    if writer:
+        _atomic_write(run_dir / "policy.msgpack", policy_bytes(cfg["algo"], params))
 
-    summary = evaluate_policy(
-        algo.policy, state.policy_params, scene, cfg["eval_episodes"], cfg["seed"]
-    )
+    summary = evaluate_policy(algo.policy, params, scene, cfg["eval_episodes"], cfg["seed"])
     summary.update(
         env_steps=int(state.counters.env_steps),
         episodes=int(state.counters.episodes),
         iterations=iteration,
         wall_time=time.perf_counter() - start,
     )
-    _atomic_write(run_dir / "final.json", json.dumps(summary, indent=2).encode())
+    if writer:
+        _atomic_write(run_dir / "final.json", json.dumps(summary, indent=2).encode())
     return summary
 
 
@@ -375,11 +419,17 @@ def _compiled(program_key: str):
     process (a resumed run or a notebook's second run does not compile again)."""
     cfg = json.loads(program_key)
     cfg["hidden"] = tuple(cfg["hidden"])
-    algo = make_algorithm(cfg["algo"], cfg, envs.AutoReset(envs.NavEnv(scene_config(cfg))))
-    init = jax.jit(algo.init)
-    prefill = jax.jit(algo.prefill, donate_argnums=0)
-    iterate = jax.jit(algo.train_iteration, donate_argnums=0)
-    return algo, init, prefill, iterate
+    env = envs.AutoReset(envs.NavEnv(scene_config(cfg)))
+    devices = cfg.get("devices", 1)
+    algo = make_algorithm(cfg["algo"], cfg, env, parallel.Shards(count=devices))
+    functions = (algo.init, algo.prefill, algo.train_iteration)
+    if devices > 1:
+        functions = parallel.data_parallel(algo, parallel.make_mesh(devices))
+    init, prefill, iterate = functions
+    return (
+        algo, jax.jit(init), jax.jit(prefill, donate_argnums=0),
+        jax.jit(iterate, donate_argnums=0),
+    )  # fmt: skip
 
 
 @functools.lru_cache(maxsize=8)

@@ -72,26 +72,39 @@ def test_buffer_circular_insert_and_sample():
         obs=jnp.zeros(2), action=jnp.zeros(1), reward=jnp.zeros(()), next_obs=jnp.zeros(2),
         terminated=jnp.zeros((), bool), truncated=jnp.zeros((), bool),
     )  # fmt: skip
-    state = buffer_init(5, example)
+    state = buffer_init(7, 2, example)  # 3 rows of 2 envs (capacity rounded down to 6)
+    assert (state.rows, state.envs) == (3, 2)
 
-    def batch(start, n):
-        r = jnp.arange(start, start + n, dtype=jnp.float32)
+    def step(t):  # one batched env step: env e's transition carries the value 10 t + e
+        r = jnp.asarray([10.0 * t, 10.0 * t + 1])
         return Transition(
             obs=jnp.stack([r, r], -1), action=r[:, None], reward=r, next_obs=jnp.stack([r, r], -1),
-            terminated=r > 100, truncated=r < 0,
+            terminated=r > 1000, truncated=r < 0,
         )  # fmt: skip
 
     add = jax.jit(buffer_add, donate_argnums=0)
-    state = add(state, batch(0, 3))
-    assert int(state.size) == 3 and int(state.cursor) == 3
-    state = add(state, batch(3, 3))  # wraps: slot 0 gets transition 5
-    assert int(state.size) == 5 and int(state.cursor) == 1
-    np.testing.assert_array_equal(np.asarray(state.data.reward), [5, 1, 2, 3, 4])
-    sample = buffer_sample(state, jax.random.PRNGKey(0), 1000)
-    assert set(np.asarray(sample.reward).tolist()) == {1.0, 2.0, 3.0, 4.0, 5.0}
+    state = add(state, step(0))
+    state = add(state, step(1))
+    assert int(state.size) == 2 and int(state.cursor) == 2
+    state = add(state, step(2))
+    state = add(state, step(3))  # wraps: row 0 now holds step 3
+    assert int(state.size) == 3 and int(state.cursor) == 1
+    np.testing.assert_array_equal(np.asarray(state.data.reward), [[30, 31], [10, 11], [20, 21]])
+    sample = buffer_sample(state, jax.random.PRNGKey(0), 3000)
+    values, counts = np.unique(np.asarray(sample.reward), return_counts=True)
+    np.testing.assert_array_equal(values, [10, 11, 20, 21, 30, 31])
+    # every stored transition equally likely: 500 expected each, binomial sd about 20
+    assert np.all(np.abs(counts - 500) < 100), counts
+    # stratified: the first half of the batch rows come from env 0, the second from env 1
+    env = np.asarray(sample.reward) % 10
+    assert np.all(env[:1500] == 0) and np.all(env[1500:] == 1)
     np.testing.assert_array_equal(np.asarray(sample.obs[:, 0]), np.asarray(sample.reward))
     with pytest.raises(ValueError, match="capacity"):
-        buffer_init(0, example)
+        buffer_init(0, 2, example)
+    with pytest.raises(ValueError, match="smaller than num_envs=2"):
+        buffer_init(1, 2, example)
+    with pytest.raises(ValueError, match="does not fit rows of 2 envs"):
+        buffer_add(state, jax.tree.map(lambda x: x[:1], step(4)))
 
 
 def test_running_stats_match_numpy():
