@@ -7,10 +7,14 @@ python train.py --resume runs/improved_sac_dynamic_s0
 
 import sys
 
-import tyro
+from adasac_jax import runtime
 
-from adasac_jax.checkpoint import CheckpointError
-from adasac_jax.trainer import TrainArgs, TrainingDiverged, train
+runtime.apply_defaults()  # before JAX starts; variables the user set are left alone
+
+import tyro  # noqa: E402
+
+from adasac_jax.checkpoint import CheckpointError  # noqa: E402
+from adasac_jax.trainer import TrainArgs, TrainingDiverged, train  # noqa: E402
 
 
 def main() -> int:

@@ -1,0 +1,99 @@
+"""What the benchmarks need to run Brax's own trainers on our NavEnv (not part of the library).
+
+- Brax 0.14 calls `jax.device_put_replicated`, which current JAX removed:
+  `restore_device_put_replicated` puts it back as `jax.device_put` of the value stacked once
+  per device (what the old function returned), only when JAX lacks it.
+- Brax's trainers keep `done` as float32 while ours is bool: `FloatDone` casts at the boundary.
+- `sac_kwargs` / `ppo_kwargs` translate our preset fields into the trainers' arguments, so
+  that both sides train with the same envs, batch, updates per step and network.
+Brax's own wrappers (episode counter, auto-reset to the cached first state of each env)
+replace our AutoReset inside its trainers.
+"""
+
+from __future__ import annotations
+
+import functools
+
+import jax
+import jax.numpy as jnp
+from brax.envs import base as brax_base
+
+import envs
+
+
+def restore_device_put_replicated() -> None:
+    if hasattr(jax, "device_put_replicated"):
+        return
+
+    def device_put_replicated(x, devices):
+        stacked = jax.tree.map(lambda a: jnp.stack([jnp.asarray(a)] * len(devices)), x)
+        return jax.device_put(stacked, devices[0]) if len(devices) == 1 else stacked
+
+    jax.device_put_replicated = device_put_replicated
+
+
+class FloatDone(brax_base.Wrapper):
+    """Brax's trainers keep `done` as float32 (ours is bool); cast it at the boundary."""
+
+    def reset(self, rng):
+        state = self.env.reset(rng)
+        return state.replace(done=state.done.astype(jnp.float32))
+
+    def step(self, state, action):
+        nxt = self.env.step(state.replace(done=state.done > 0), action)
+        return nxt.replace(done=nxt.done.astype(jnp.float32))
+
+
+def brax_env(scene: str) -> FloatDone:
+    return FloatDone(envs.make(scene))
+
+
+def sac_kwargs(cfg: dict, env) -> dict:
+    """brax.training.agents.sac.train arguments from our SAC preset fields."""
+    from brax.training.agents.sac import networks as sac_networks
+
+    return dict(
+        episode_length=env.cfg.episode_length,
+        num_envs=cfg["num_envs"],
+        learning_rate=cfg["critic_lr"],
+        discounting=cfg["gamma"],
+        batch_size=cfg["batch_size"],
+        normalize_observations=True,
+        tau=cfg["tau"],
+        min_replay_size=cfg["learning_starts"],
+        max_replay_size=cfg["buffer_size"],
+        grad_updates_per_step=cfg["grad_updates_per_step"],
+        network_factory=functools.partial(
+            sac_networks.make_sac_networks, hidden_layer_sizes=tuple(cfg["hidden"])
+        ),
+    )
+
+
+def ppo_kwargs(cfg: dict, env) -> dict:
+    """brax.training.agents.ppo.train arguments from our PPO preset fields: the same rollout
+    (num_envs x steps_per_iteration), minibatches and epochs, losses and network."""
+    from brax.training.agents.ppo import networks as ppo_networks
+
+    hidden = tuple(cfg["hidden"])
+    return dict(
+        episode_length=env.cfg.episode_length,
+        num_envs=cfg["num_envs"],
+        unroll_length=cfg["steps_per_iteration"],
+        num_minibatches=cfg["num_minibatches"],
+        batch_size=cfg["num_envs"] // cfg["num_minibatches"],
+        num_updates_per_batch=cfg["update_epochs"],
+        learning_rate=cfg["learning_rate"],
+        entropy_cost=cfg["ent_coef"],
+        discounting=cfg["gamma"],
+        gae_lambda=cfg["gae_lambda"],
+        clipping_epsilon=cfg["clip_eps"],
+        vf_loss_coefficient=cfg["vf_coef"],
+        max_grad_norm=cfg["max_grad_norm"],
+        normalize_observations=True,
+        deterministic_eval=True,
+        network_factory=functools.partial(
+            ppo_networks.make_ppo_networks,
+            policy_hidden_layer_sizes=hidden,
+            value_hidden_layer_sizes=hidden,
+        ),
+    )

@@ -1,0 +1,175 @@
+"""Time to success: wall-clock seconds from the start of a run (compile included) until a
+deterministic evaluation over `--eval-episodes` fresh layouts first reaches `--target` success,
+for our trainers and for Brax's own SAC and PPO on the same env.
+
+    python benchmarks/time_to_success.py                                 # ours, gpu preset
+    python benchmarks/time_to_success.py --algos improved_sac --brax sac ppo --seeds 0 1 2
+
+Ours: `python train.py`'s programs (the `gpu` preset unless `--preset`), compiled ahead of
+time so that compile time is also reported alone; every `--eval-every` env steps the policy
+plays `--eval-episodes` test episodes (the same layouts each time, keys no training run
+uses), the evaluation's time counted in the wall clock. A run stops at the target or after
+`--budget-s` seconds. Brax: `brax.training.agents.{sac,ppo}.train` with the same preset
+values (benchmarks/brax_reference.py), its deterministic evaluator over the same number of
+episodes at the same interval, stopped from its progress callback; its compile time is not
+separable, so the table gives its time to the first evaluation (compile, prefill, the
+evaluation of the untrained policy) in that column.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import platform
+import time
+
+import jax
+import numpy as np
+
+import envs
+from adasac_jax import trainer
+from adasac_jax.algorithms import preset_values
+from adasac_jax.evaluation import make_evaluator
+
+
+class Reached(Exception):
+    """Raised from Brax's progress callback to stop its trainer at the target."""
+
+
+def ours(algo: str, seed: int, args) -> dict:
+    jax.clear_caches()
+    trainer._compiled.cache_clear()
+    start = time.perf_counter()
+    cfg = trainer.resolve(
+        trainer.TrainArgs(
+            algo=algo,
+            scene=args.scene,
+            preset=args.preset,
+            seed=seed,
+            total_env_steps=10**12,
+            progress=False,
+        )  # fmt: skip
+    )
+    algo_fns, init, prefill, iterate = trainer._compiled(json.dumps(trainer._program_key(cfg)))
+    scene = trainer.scene_config(cfg)
+    evaluator = jax.jit(
+        make_evaluator(envs.NavEnv(scene), algo_fns.policy, args.eval_episodes, deterministic=True)
+    )
+    key = jax.random.PRNGKey(seed)
+    tic = time.perf_counter()
+    abstract = jax.eval_shape(init, key)
+    init = init.lower(key).compile()
+    prefill = prefill.lower(abstract).compile()
+    iterate = iterate.lower(abstract).compile()
+    eval_key = jax.random.PRNGKey(seed + trainer.EVAL_SEED_OFFSET)
+    evaluate = evaluator.lower(abstract.policy_params, eval_key).compile()
+    compile_s = time.perf_counter() - tic
+    state = prefill(init(key))
+    evals, next_eval = [], 0
+    while True:
+        steps = int(state.counters.env_steps)
+        if steps >= next_eval:
+            success = float(
+                np.mean(jax.device_get(evaluate(state.policy_params, eval_key)["success"]))
+            )
+            evals.append((time.perf_counter() - start, steps, success))
+            next_eval = steps + args.eval_every
+            if success >= args.target or evals[-1][0] > args.budget_s:
+                break
+        state, _ = iterate(state)
+    return row(f"ours: {algo}", seed, compile_s, evals, args)
+
+
+def brax_run(which: str, seed: int, args) -> dict:
+    import brax_reference
+
+    brax_reference.restore_device_put_replicated()
+    if which == "sac":
+        from brax.training.agents.sac import train as brax_train
+
+        cfg = preset_values(args.preset, "sac")
+        env = brax_reference.brax_env(args.scene)
+        kwargs = brax_reference.sac_kwargs(cfg, env)
+    else:
+        from brax.training.agents.ppo import train as brax_train
+
+        cfg = preset_values(args.preset, "ppo")
+        env = brax_reference.brax_env(args.scene)
+        kwargs = brax_reference.ppo_kwargs(cfg, env)
+    budget_steps = args.brax_env_steps
+    evals = []
+    start = time.perf_counter()
+
+    def progress(steps, metrics):
+        success = float(metrics.get("eval/episode_success", math.nan))
+        evals.append((time.perf_counter() - start, int(steps), success))
+        if success >= args.target or evals[-1][0] > args.budget_s:
+            raise Reached
+
+    jax.clear_caches()
+    try:
+        brax_train.train(
+            environment=env,
+            num_timesteps=budget_steps,
+            num_evals=max(2, budget_steps // args.eval_every),
+            num_eval_envs=args.eval_episodes,
+            progress_fn=progress,
+            seed=seed,
+            **kwargs,
+        )
+    except Reached:
+        pass
+    first = evals[0][0] if evals else math.nan
+    return row(f"brax.training {which.upper()}", seed, first, evals, args)
+
+
+def row(name: str, seed: int, compile_s: float, evals: list, args) -> dict:
+    hit = next((e for e in evals if e[2] >= args.target), None)
+    return {
+        "trainer": name,
+        "seed": seed,
+        f"reached {args.target:.0%}": "yes" if hit else "no",
+        "seconds to target": hit[0] if hit else math.nan,
+        "compile s": compile_s,
+        "env steps at target": hit[1] if hit else "-",
+        "best success": max((e[2] for e in evals), default=math.nan),
+        "evaluations": len(evals),
+        "seconds run": evals[-1][0] if evals else math.nan,
+    }
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--algos", nargs="*", default=["improved_sac", "sac", "ppo", "qlearning"])
+    parser.add_argument("--brax", nargs="*", default=[], choices=["sac", "ppo"])
+    parser.add_argument("--seeds", type=int, nargs="+", default=[0])
+    parser.add_argument("--preset", default="gpu")
+    parser.add_argument("--scene", default="dynamic")
+    parser.add_argument("--target", type=float, default=0.9)
+    parser.add_argument("--eval-episodes", type=int, default=256)
+    parser.add_argument("--eval-every", type=int, default=200_000, help="env steps")
+    parser.add_argument("--budget-s", type=float, default=600.0)
+    parser.add_argument("--brax-env-steps", type=int, default=50_000_000,
+                        help="Brax's num_timesteps (stops at target or budget)")  # fmt: skip
+    args = parser.parse_args()
+    device = jax.devices()[0]
+    print(f"device: {device.platform} {device.device_kind}, host: "
+          f"{platform.processor() or platform.machine()}, jax {jax.__version__}, "
+          f"scene {args.scene}, preset {args.preset}, target {args.target:.0%} over "
+          f"{args.eval_episodes} deterministic episodes every {args.eval_every:,} env steps, "
+          f"budget {args.budget_s:.0f} s")  # fmt: skip
+    header = False
+    for seed in args.seeds:
+        runs = [(ours, a) for a in args.algos] + [(brax_run, b) for b in args.brax]
+        for run, name in runs:
+            result = run(name, seed, args)
+            if not header:
+                print("| " + " | ".join(result) + " |\n|" + "---|" * len(result), flush=True)
+                header = True
+            cells = [f"{v:,.2f}" if isinstance(v, float) else str(v) for v in result.values()]
+            print("| " + " | ".join(cells) + " |", flush=True)
+
+
+if __name__ == "__main__":
+    main()
