@@ -8,7 +8,8 @@ for our trainers and for Brax's own SAC and PPO on the same env.
 Ours: `python train.py`'s programs (the `gpu` preset unless `--preset`), compiled ahead of
 time so that compile time is also reported alone; every `--eval-every` env steps the policy
 plays `--eval-episodes` test episodes (the same layouts each time, keys no training run
-uses), the evaluation's time counted in the wall clock. A run stops at the target or after
+uses), the evaluation's time counted in the wall clock and also reported alone ("of which
+evaluating"; Brax's is not separable: nan). A run stops at the target or after
 `--budget-s` seconds. Brax: `brax.training.agents.{sac,ppo}.train` with the same preset
 values (benchmarks/brax_reference.py), its deterministic evaluator over the same number of
 episodes at the same interval, stopped from its progress callback; its compile time is not
@@ -66,14 +67,16 @@ def ours(algo: str, seed: int, args) -> dict:
     evaluate = evaluator.lower(abstract.policy_params, eval_key).compile()
     compile_s = time.perf_counter() - tic
     state = prefill(init(key))
-    evals, next_eval = [], 0
+    evals, next_eval, eval_s = [], 0, 0.0
     while True:
         steps = int(state.counters.env_steps)
         if steps >= next_eval:
+            tic = time.perf_counter()
             success = float(
                 np.mean(jax.device_get(evaluate(state.policy_params, eval_key)["success"]))
             )
-            evals.append((time.perf_counter() - start, steps, success))
+            eval_s += time.perf_counter() - tic
+            evals.append((time.perf_counter() - start, steps, success, eval_s))
             next_eval = steps + args.eval_every
             if success >= args.target or evals[-1][0] > args.budget_s:
                 break
@@ -103,7 +106,7 @@ def brax_run(which: str, seed: int, args) -> dict:
 
     def progress(steps, metrics):
         success = float(metrics.get("eval/episode_success", math.nan))
-        evals.append((time.perf_counter() - start, int(steps), success))
+        evals.append((time.perf_counter() - start, int(steps), success, math.nan))
         if success >= args.target or evals[-1][0] > args.budget_s:
             raise Reached
 
@@ -131,6 +134,7 @@ def row(name: str, seed: int, compile_s: float, evals: list, args) -> dict:
         "seed": seed,
         f"reached {args.target:.0%}": "yes" if hit else "no",
         "seconds to target": hit[0] if hit else math.nan,
+        "of which evaluating": hit[3] if hit else math.nan,
         "compile s": compile_s,
         "env steps at target": hit[1] if hit else "-",
         "best success": max((e[2] for e in evals), default=math.nan),
