@@ -13,11 +13,12 @@ import pytest
 
 import envs
 from adasac_jax import parallel
+from adasac_jax.algorithms import make_algorithm
 from adasac_jax.dqn import DQNConfig, make_dqn
 from adasac_jax.ppo import PPOConfig, make_ppo
 from adasac_jax.probe_envs import DiscreteChain, Reach1D
 from adasac_jax.sac import SACConfig, make_sac
-from adasac_jax.trainer import TrainArgs, train
+from adasac_jax.trainer import TrainArgs, load_policy_params, read_config, scene_config, train
 
 if jax.device_count() < 4:
     pytest.skip("needs 4 devices: run through tests/test_parallel.py", allow_module_level=True)
@@ -143,5 +144,12 @@ def test_mjx_training_on_four_devices_resumes_exactly(tmp_path):
         {k: v for k, v in r.items() if k not in drop} for r in rows[1]
     ]
     assert (whole / "policy.msgpack").read_bytes() == (split / "policy.msgpack").read_bytes()
+    # eval.py's path: a one-device algorithm reads the 4-device checkpoint and final policy
+    cfg = read_config(whole)
+    one_device = make_algorithm(cfg["algo"], cfg, envs.AutoReset(envs.NavEnv(scene_config(cfg))))
+    final = load_policy_params(whole, cfg, one_device, checkpoint=None)
+    last = load_policy_params(whole, cfg, one_device, checkpoint=4)
+    for a, b in zip(jax.tree.leaves(final), jax.tree.leaves(last), strict=True):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
     with pytest.raises(ValueError, match="trained on 4 device\\(s\\); resume it with --devices 4"):
         train(TrainArgs(resume=str(split), total_env_steps=640, devices=2, progress=False))
