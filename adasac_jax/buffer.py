@@ -13,7 +13,7 @@ import jax
 import jax.numpy as jnp
 from flax import struct
 
-from adasac_jax.parallel import ONE_DEVICE, Shards
+from adasac_jax.parallel import ONE_DEVICE, Shards, keys_for
 
 
 @struct.dataclass
@@ -105,7 +105,7 @@ def buffer_sample(
         env = jax.random.randint(k_env, (), first, stop)
         return env, jax.random.randint(k_time, (), 0, jnp.maximum(state.size, 1))
 
-    keys = jax.vmap(jax.random.fold_in, in_axes=(None, 0))(key, rows)
+    keys = keys_for(key, rows)
     env, time = jax.vmap(draw)(keys, first, stop)
     column = env - shards.index() * state.envs
     return jax.tree.map(lambda buf: buf[time, column], state.data)

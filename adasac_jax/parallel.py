@@ -57,7 +57,7 @@ class Shards:
     def row_keys(self, key: jax.Array, local_rows: int) -> jax.Array:
         """One key per local row, `fold_in(key, global row)`: the same for a row on any
         number of devices."""
-        return jax.vmap(jax.random.fold_in, in_axes=(None, 0))(key, self.rows(local_rows))
+        return keys_for(key, self.rows(local_rows))
 
     def moments(self, x: jax.Array) -> tuple[jax.Array, jax.Array]:
         """Mean and variance over axis 0 of every device's `x` (equal sizes per device)."""
@@ -69,9 +69,14 @@ ONE_DEVICE = Shards()
 """The single-device program (the default of every function that takes `shards`)."""
 
 
+def keys_for(key: jax.Array, ids: jax.Array) -> jax.Array:
+    """`fold_in(key, id)` for every id: one key per row, env or sample."""
+    return jax.vmap(jax.random.fold_in, in_axes=(None, 0))(key, ids)
+
+
 def row_keys(key: jax.Array, rows: int) -> jax.Array:
     """`fold_in(key, i)` for i < rows: the per-row keys of a batch outside data parallelism."""
-    return jax.vmap(jax.random.fold_in, in_axes=(None, 0))(key, jnp.arange(rows))
+    return keys_for(key, jnp.arange(rows))
 
 
 def make_mesh(num_devices: int) -> Mesh:

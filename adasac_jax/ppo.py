@@ -33,7 +33,7 @@ from adasac_jax.networks import (
     tanh_gaussian_log_prob,
 )
 from adasac_jax.normalizer import RunningStats, normalize, stats_init, stats_update
-from adasac_jax.parallel import ONE_DEVICE, Shards
+from adasac_jax.parallel import ONE_DEVICE, Shards, keys_for
 from adasac_jax.rollout import Counters, all_finite, counters_init, step_statistics, summarise_steps
 
 
@@ -214,7 +214,7 @@ def make_ppo(config: PPOConfig, env, shards: Shards = ONE_DEVICE) -> Algorithm:
         v_loss = losses.value_loss(
             value, mb.value, target, hyper.clip_eps if cfg.clip_value else None
         )
-        keys = jax.vmap(jax.random.fold_in, in_axes=(None, 0))(key, mb.row)
+        keys = keys_for(key, mb.row)
         entropy = jax.vmap(tanh_gaussian_entropy)(mean, log_std, keys).mean()
         total = policy_loss + hyper.vf_coef * v_loss - hyper.ent_coef * entropy
         return total, {
