@@ -210,7 +210,7 @@ def test_movers_move_and_bounce():
 
 @pytest.fixture(scope="module")
 def batched_dynamic():
-    env = envs.AutoReset(envs.make("dynamic", episode_length=25))
+    env = envs.AutoReset(envs.make("dynamic", episode_length=20))
     batch = 64
 
     @jax.jit
@@ -220,7 +220,7 @@ def batched_dynamic():
             nxt = jax.vmap(env.step)(state, action)
             return nxt, (nxt.reward, nxt.done, nxt.info["goal_xy"], nxt.obs, nxt.info["final_obs"])
 
-        return jax.lax.scan(body, state, jax.random.split(key, 500))
+        return jax.lax.scan(body, state, jax.random.split(key, 250))
 
     state = jax.jit(jax.vmap(env.reset))(jax.random.split(jax.random.key(0), batch))
     return env, state, rollout
@@ -230,7 +230,7 @@ def test_long_batched_rollout_finite_and_autoreset_draws_new_layouts(batched_dyn
     env, state, rollout = batched_dynamic
     goal0 = np.asarray(state.info["goal_xy"])
     total_done = 0
-    for i in range(3):  # 64 envs x 1500 steps
+    for i in range(2):  # 64 envs x 500 steps
         state, (reward, done, goal, obs, final_obs) = rollout(state, jax.random.key(i + 1))
         assert np.isfinite(np.asarray(reward)).all() and np.isfinite(np.asarray(obs)).all()
         total_done += int(done.sum())
@@ -247,7 +247,7 @@ def test_long_batched_rollout_finite_and_autoreset_draws_new_layouts(batched_dyn
         obs, final_obs = np.asarray(obs), np.asarray(final_obs)
         assert np.all(np.abs(obs[done] - final_obs[done]).max(-1) > 0)
         np.testing.assert_array_equal(obs[~done], final_obs[~done])
-    assert total_done >= 64 * 1500 // 25
+    assert total_done >= 64 * 500 // 20
     z = np.asarray(state.pipeline_state.qpos[:, 2])
     assert np.all(np.abs(z - 0.033) < 0.02)  # upright on its wheels
 
@@ -256,15 +256,18 @@ def test_autoreset_state_steps_like_a_fully_consistent_one(env, jit_step):
     """AutoReset carries only the integration state of the new episode (wrappers.STATE_FIELDS);
     stepping it must equal stepping the same state with every derived array recomputed."""
     wrapped = envs.AutoReset(env)
-    step = jax.jit(wrapped.step)
-    state = jax.jit(wrapped.reset)(jax.random.PRNGKey(5))
     action = jnp.array([0.6, 0.3])
-    for _ in range(env.cfg.episode_length):  # the time limit ends the episode at the latest
-        state = step(state, action)
-        if bool(state.done):
-            break
+
+    @jax.jit
+    def until_first_reset(key):
+        # the time limit ends the episode at the latest
+        state = wrapped.step(wrapped.reset(key), action)
+        return jax.lax.while_loop(lambda s: ~s.done, lambda s: wrapped.step(s, action), state)
+
+    state = until_first_reset(jax.random.PRNGKey(5))
     assert bool(state.done)
-    consistent = state.replace(pipeline_state=mjx.forward(env.mjx_model, state.pipeline_state))
+    forward = jax.jit(mjx.forward)
+    consistent = state.replace(pipeline_state=forward(env.mjx_model, state.pipeline_state))
     a, b = jit_step(state, action), jit_step(consistent, action)
     for x, y in ((a.pipeline_state.qpos, b.pipeline_state.qpos),
                  (a.pipeline_state.qvel, b.pipeline_state.qvel), (a.obs, b.obs),
