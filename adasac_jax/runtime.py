@@ -1,5 +1,6 @@
-"""JAX settings for training, applied by train.py before JAX starts, each only when the user
-has not set it (an environment variable already set always wins). No effect on a CPU.
+"""JAX settings applied by train.py, eval.py, experiments.py and the benchmarks before JAX
+starts, each only when the user has not set it (an environment variable or XLA flag already
+set always wins).
 
 - JAX_DEFAULT_MATMUL_PRECISION=highest: float32 matmuls in full precision. On TF32 GPUs
   (Ampere and later) the default rounds matmul inputs to 10 mantissa bits, which changes
@@ -7,7 +8,11 @@ has not set it (an environment variable already set always wins). No effect on a
 - XLA_PYTHON_CLIENT_PREALLOCATE=false: take GPU memory as needed instead of 75% up front,
   so runs can share a GPU and the peak memory we report is the run's own.
 - XLA_FLAGS += --xla_gpu_triton_gemm_any=True: Triton kernels for every matmul (MuJoCo
-  Playground's setting; faster for small networks).
+  Playground's setting; faster for small networks). No effect on a CPU.
+- XLA_FLAGS += --xla_cpu_enable_concurrency_optimized_scheduler=false: on the CPU (jax
+  0.10.2), a loop over `mjx.step` of the default scene batched over 2048 or more envs never
+  finishes with XLA's concurrency-optimised scheduler: every thread waits, none computes
+  (tests/test_runtime.py runs it). No effect on a GPU.
 """
 
 from __future__ import annotations
@@ -18,7 +23,8 @@ DEFAULTS = {
     "JAX_DEFAULT_MATMUL_PRECISION": "highest",
     "XLA_PYTHON_CLIENT_PREALLOCATE": "false",
 }
-XLA_FLAG = "--xla_gpu_triton_gemm_any=True"
+GPU_FLAG = ("xla_gpu_triton_gemm_any", "True")
+CPU_FLAG = ("xla_cpu_enable_concurrency_optimized_scheduler", "false")
 
 
 def apply_defaults(environ=os.environ) -> dict[str, str]:
@@ -27,7 +33,21 @@ def apply_defaults(environ=os.environ) -> dict[str, str]:
     for name, value in DEFAULTS.items():
         if name not in environ:
             environ[name] = applied[name] = value
-    flags = environ.get("XLA_FLAGS", "")
-    if "xla_gpu_triton_gemm_any" not in flags:
-        environ["XLA_FLAGS"] = applied["XLA_FLAGS"] = f"{flags} {XLA_FLAG}".strip()
+    for flag in (GPU_FLAG, CPU_FLAG):
+        if _add_xla_flag(environ, *flag):
+            applied["XLA_FLAGS"] = environ["XLA_FLAGS"]
     return applied
+
+
+def avoid_cpu_hang(environ=os.environ) -> None:
+    """Only the CPU scheduler flag; `import envs` calls it, so that scripts and notebooks that
+    never call apply_defaults do not hang either. Takes effect if JAX has not yet started."""
+    _add_xla_flag(environ, *CPU_FLAG)
+
+
+def _add_xla_flag(environ, name: str, value: str) -> bool:
+    flags = environ.get("XLA_FLAGS", "")
+    if name in flags:
+        return False
+    environ["XLA_FLAGS"] = f"{flags} --{name}={value}".strip()
+    return True

@@ -77,6 +77,7 @@ def ours(algo: str, seed: int, args) -> dict:
             )
             eval_s += time.perf_counter() - tic
             evals.append((time.perf_counter() - start, steps, success, eval_s))
+            report(f"ours: {algo}", seed, evals[-1])
             next_eval = steps + args.eval_every
             if success >= args.target or evals[-1][0] > args.budget_s:
                 break
@@ -107,6 +108,7 @@ def brax_run(which: str, seed: int, args) -> dict:
     def progress(steps, metrics):
         success = float(metrics.get("eval/episode_success", math.nan))
         evals.append((time.perf_counter() - start, int(steps), success, math.nan))
+        report(f"brax.training {which.upper()}", seed, evals[-1])
         if success >= args.target or evals[-1][0] > args.budget_s:
             raise Reached
 
@@ -125,6 +127,13 @@ def brax_run(which: str, seed: int, args) -> dict:
         pass
     first = evals[0][0] if evals else math.nan
     return row(f"brax.training {which.upper()}", seed, first, evals, args)
+
+
+def report(name: str, seed: int, evaluation: tuple) -> None:
+    """One line per evaluation, as it happens: the learning curve behind the table's row."""
+    seconds, steps, success, _ = evaluation
+    print(f"  {name}, seed {seed}: {seconds:7.1f} s, {steps:>12,} env steps, success {success:.3f}",
+          flush=True)  # fmt: skip
 
 
 def row(name: str, seed: int, compile_s: float, evals: list, args) -> dict:

@@ -2,9 +2,13 @@
 
 from __future__ import annotations
 
-from envs.config import RewardConfig, RobotConfig, SceneConfig
-from envs.nav_env import NavEnv, State
-from envs.wrappers import AutoReset
+from adasac_jax import runtime
+
+runtime.avoid_cpu_hang()  # before JAX's CPU backend starts: batched MJX loops hang without it
+
+from envs.config import RewardConfig, RobotConfig, SceneConfig  # noqa: E402
+from envs.nav_env import NavEnv, State  # noqa: E402
+from envs.wrappers import AutoReset  # noqa: E402
 
 _SCENES = {
     "static": SceneConfig(name="static", num_pillars=6, num_movers=0),

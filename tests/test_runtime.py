@@ -1,6 +1,26 @@
-"""train.py's JAX settings: set when unset, never over what the user chose."""
+"""The command lines' JAX settings: set when unset, never over what the user chose; and the
+CPU hang they avoid."""
+
+import os
+import pathlib
+import subprocess
+import sys
 
 from adasac_jax import runtime
+
+ROOT = pathlib.Path(__file__).resolve().parents[1]
+
+# JAX is imported first, as in a notebook: `import envs` must still add the flag in time.
+LOOPED_PHYSICS_AT_2048_ENVS = """
+import jax
+from mujoco import mjx
+import envs
+env = envs.make("dynamic")
+data = jax.vmap(env.reset)(jax.random.split(jax.random.key(0), 2048)).pipeline_state
+physics = jax.vmap(lambda d: jax.lax.scan(lambda d, _: (mjx.step(env.mjx_model, d), None), d,
+                                          length=1)[0])
+print(float(jax.jit(physics)(data).qpos.sum()))
+"""
 
 
 def test_defaults_fill_only_unset_variables():
@@ -8,17 +28,34 @@ def test_defaults_fill_only_unset_variables():
     applied = runtime.apply_defaults(environ)
     assert environ["XLA_PYTHON_CLIENT_PREALLOCATE"] == "true"  # the user's value stays
     assert environ["JAX_DEFAULT_MATMUL_PRECISION"] == "highest"
-    assert environ["XLA_FLAGS"] == "--xla_dump_to=/tmp/x --xla_gpu_triton_gemm_any=True"
+    assert environ["XLA_FLAGS"] == (
+        "--xla_dump_to=/tmp/x --xla_gpu_triton_gemm_any=True"
+        " --xla_cpu_enable_concurrency_optimized_scheduler=false"
+    )
     assert set(applied) == {"JAX_DEFAULT_MATMUL_PRECISION", "XLA_FLAGS"}
 
 
 def test_a_flag_the_user_set_is_not_repeated():
     environ = {
-        "XLA_FLAGS": "--xla_gpu_triton_gemm_any=false",
+        "XLA_FLAGS": "--xla_gpu_triton_gemm_any=false"
+        " --xla_cpu_enable_concurrency_optimized_scheduler=true",
         "JAX_DEFAULT_MATMUL_PRECISION": "default",
     }
     runtime.apply_defaults(environ)
-    assert environ["XLA_FLAGS"] == "--xla_gpu_triton_gemm_any=false"
+    assert environ["XLA_FLAGS"] == (
+        "--xla_gpu_triton_gemm_any=false --xla_cpu_enable_concurrency_optimized_scheduler=true"
+    )
     assert environ["JAX_DEFAULT_MATMUL_PRECISION"] == "default"
     assert environ["XLA_PYTHON_CLIENT_PREALLOCATE"] == "false"
     assert runtime.apply_defaults(environ) == {}  # a second call changes nothing
+
+
+def test_batched_physics_loop_finishes_on_the_cpu():
+    """Without --xla_cpu_enable_concurrency_optimized_scheduler=false (which `import envs`
+    adds) this waits forever (jax 0.10.2, 2 cores): the timeout fails the test."""
+    environ = {k: v for k, v in os.environ.items() if k != "XLA_FLAGS"}
+    result = subprocess.run(
+        [sys.executable, "-c", LOOPED_PHYSICS_AT_2048_ENVS], cwd=ROOT, capture_output=True,
+        text=True, timeout=300, env={**environ, "JAX_PLATFORMS": "cpu"},
+    )  # fmt: skip
+    assert result.returncode == 0, result.stderr[-2000:]
