@@ -1,6 +1,6 @@
-"""JAX settings applied by train.py, eval.py, experiments.py and the benchmarks before JAX
-starts, each only when the user has not set it (an environment variable or XLA flag already
-set always wins).
+"""JAX settings, each set only when the user has not set it (an environment variable or XLA
+flag already set always wins): all of them by `apply_defaults`, which train.py calls before
+JAX starts; the CPU scheduler flag alone by `avoid_cpu_hang`, which `import envs` calls.
 
 - JAX_DEFAULT_MATMUL_PRECISION=highest: float32 matmuls in full precision. On TF32 GPUs
   (Ampere and later) the default rounds matmul inputs to 10 mantissa bits, which changes
