@@ -38,20 +38,38 @@ def peak_memory_gib() -> float:
 
 
 def state_gib(state) -> float:
-    """Bytes of the whole training state (buffer, envs, networks, optimisers)."""
-    return sum(x.nbytes for x in jax.tree.leaves(state)) / 2**30
+    """Bytes of the whole training state (buffer, envs, networks, optimisers), from shapes."""
+    leaves = jax.tree.leaves(state)
+    return sum(x.dtype.itemsize * int(np.prod(x.shape)) for x in leaves) / 2**30
 
 
 def bytes_per_transition(buffer) -> int:
     return sum(x.dtype.itemsize * int(np.prod(x.shape[2:])) for x in jax.tree.leaves(buffer.data))
 
 
-def ours(algo: str, overrides: dict, iterations: int, scene: str) -> dict:
+def _program(algo: str, overrides: dict, scene: str):
     args = trainer.TrainArgs(algo=algo, scene=scene, preset="gpu", progress=False, **overrides)
     cfg = trainer.resolve(args)
-    key = json.dumps(trainer._program_key(cfg), sort_keys=True)
+    return cfg, trainer._compiled(json.dumps(trainer._program_key(cfg), sort_keys=True))
+
+
+def sizes(algo: str, overrides: dict, scene: str) -> dict:
+    """The training state's exact size from its shapes alone: nothing is compiled or allocated."""
+    cfg, (_, init, _, _) = _program(algo, overrides, scene)
+    state = jax.eval_shape(init, jax.random.PRNGKey(0))
+    buffer = getattr(state, "buffer", None)
+    return {
+        "trainer": f"ours: {algo}",
+        "num_envs": cfg["num_envs"],
+        "buffer": cfg.get("buffer_size", "-"),
+        "state GiB": state_gib(state),
+        "bytes/transition": bytes_per_transition(buffer) if buffer is not None else "-",
+    }
+
+
+def ours(algo: str, overrides: dict, iterations: int, scene: str) -> dict:
     tic = time.perf_counter()
-    algo_fns, init, prefill, iterate = trainer._compiled(key)
+    cfg, (_, init, prefill, iterate) = _program(algo, overrides, scene)
     state = jax.block_until_ready(prefill(init(jax.random.PRNGKey(0))))
     prefill_s = time.perf_counter() - tic
     tic = time.perf_counter()
@@ -120,6 +138,12 @@ def brax_sac(overrides: dict, env_steps: int, scene: str) -> dict:
     }
 
 
+def cell(name: str, value) -> str:
+    if not isinstance(value, float):
+        return str(value)
+    return f"{value:,.3f}" if name.endswith("GiB") else f"{value:,.1f}"
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--algos", nargs="+", default=["improved_sac", "sac"])
@@ -134,6 +158,8 @@ def main() -> None:
     parser.add_argument("--scene", default="dynamic")
     parser.add_argument("--brax", action="store_true", help="also run Brax's SAC trainer")
     parser.add_argument("--brax-env-steps", type=int, default=2_000_000)
+    parser.add_argument("--sizes-only", action="store_true",
+                        help="only the state's exact size (no training, any device)")  # fmt: skip
     args = parser.parse_args()
     device = jax.devices()[0]
     print(f"device: {device.platform} {device.device_kind}, host: "
@@ -142,6 +168,8 @@ def main() -> None:
     columns = ["trainer", "num_envs", "batch", "updates/step", "compile+prefill s",
                "first iteration s", "env steps/s", "updates/s", "buffer", "state GiB", "peak GiB",
                "bytes/transition"]  # fmt: skip
+    if args.sizes_only:
+        columns = ["trainer", "num_envs", "buffer", "state GiB", "bytes/transition"]
     print("| " + " | ".join(columns) + " |\n|" + "---|" * len(columns), flush=True)
     for num_envs in args.num_envs:
         for buffer_size in args.buffer_sizes:
@@ -153,11 +181,14 @@ def main() -> None:
                 overrides["hidden"] = tuple(args.hidden)
             overrides.setdefault("learning_starts", max(num_envs, 10_000))
             overrides["buffer_size"] = buffer_size or max(20 * num_envs, 200_000)
-            rows = [ours(algo, overrides, args.iterations, args.scene) for algo in args.algos]
-            if args.brax:
+            if args.sizes_only:
+                rows = [sizes(algo, overrides, args.scene) for algo in args.algos]
+            else:
+                rows = [ours(algo, overrides, args.iterations, args.scene) for algo in args.algos]
+            if args.brax and not args.sizes_only:
                 rows.append(brax_sac(overrides, args.brax_env_steps, args.scene))
             for row in rows:
-                cells = [f"{v:,.1f}" if isinstance(v, float) else str(v) for v in row.values()]
+                cells = [cell(name, value) for name, value in row.items()]
                 print("| " + " | ".join(cells) + " |", flush=True)
 
 
