@@ -47,7 +47,10 @@ class AdaptiveLRConfig:
 
 
 def adaptive_lr_init() -> AdaptiveLRState:
-    return AdaptiveLRState(prev_loss=jnp.array(jnp.nan), multiplier=jnp.ones(()))
+    # float32, not Python floats: a weakly typed leaf becomes strong after the first update,
+    # and the changed input type would compile train_iteration a second time.
+    nan = jnp.array(jnp.nan, jnp.float32)
+    return AdaptiveLRState(prev_loss=nan, multiplier=jnp.ones((), jnp.float32))
 
 
 def loss_ratio_multiplier(cfg: AdaptiveLRConfig, prev: jax.Array, cur: jax.Array) -> jax.Array:
