@@ -330,7 +330,7 @@ def train(args: TrainArgs) -> dict:
     run_dir, cfg, resuming = open_run(args)
     writer = is_writer()
     scene = scene_config(cfg)
-    algo, init, prefill, iterate = _compiled(json.dumps(_program_key(cfg), sort_keys=True))
+    algo, init, prefill, iterate = compiled_program(cfg)
     checkpointer = Checkpointer(run_dir, with_buffer=cfg["checkpoint_buffer"])
     metrics_path = run_dir / "metrics.jsonl"
     state = init(jax.random.PRNGKey(cfg["seed"]))
@@ -411,6 +411,12 @@ _NOT_IN_PROGRAM = ("total_episodes", "total_env_steps", "eval_episodes", "checkp
 
 def _program_key(cfg: dict) -> dict:
     return {k: v for k, v in cfg.items() if k not in _NOT_IN_PROGRAM}
+
+
+def compiled_program(cfg: dict):
+    """(algorithm, jitted init, prefill, train_iteration) of a resolved config: what train()
+    runs, cached per program (configs differing only in budgets or seed share it)."""
+    return _compiled(json.dumps(_program_key(cfg), sort_keys=True))
 
 
 @functools.lru_cache(maxsize=8)

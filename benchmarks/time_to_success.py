@@ -20,7 +20,6 @@ evaluation of the untrained policy) in that column.
 from __future__ import annotations
 
 import argparse
-import json
 import math
 import platform
 import time
@@ -52,7 +51,7 @@ def ours(algo: str, seed: int, args) -> dict:
             progress=False,
         )  # fmt: skip
     )
-    algo_fns, init, prefill, iterate = trainer._compiled(json.dumps(trainer._program_key(cfg)))
+    algo_fns, init, prefill, iterate = trainer.compiled_program(cfg)
     scene = trainer.scene_config(cfg)
     evaluator = jax.jit(
         make_evaluator(envs.NavEnv(scene), algo_fns.policy, args.eval_episodes, deterministic=True)

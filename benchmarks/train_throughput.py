@@ -19,7 +19,6 @@ Brax's float32. Prints a Markdown table with the device named.
 from __future__ import annotations
 
 import argparse
-import json
 import math
 import platform
 import time
@@ -50,7 +49,7 @@ def bytes_per_transition(buffer) -> int:
 def _program(algo: str, overrides: dict, scene: str):
     args = trainer.TrainArgs(algo=algo, scene=scene, preset="gpu", progress=False, **overrides)
     cfg = trainer.resolve(args)
-    return cfg, trainer._compiled(json.dumps(trainer._program_key(cfg), sort_keys=True))
+    return cfg, trainer.compiled_program(cfg)
 
 
 def sizes(algo: str, overrides: dict, scene: str) -> dict:

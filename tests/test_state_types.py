@@ -5,8 +5,6 @@ into a jax array, say) makes the jitted train_iteration compile a second time, s
 each run would pay the whole MJX compile twice. jax.eval_shape traces without compiling.
 """
 
-import json
-
 import jax
 import pytest
 
@@ -31,8 +29,7 @@ def changed(before, after):
 @pytest.mark.parametrize("algo", ALGORITHMS)
 def test_state_types_stable(algo):
     cfg = trainer.resolve(trainer.TrainArgs(algo=algo, scene="empty", preset="smoke"))
-    program = json.dumps(trainer._program_key(cfg), sort_keys=True)
-    _, init, prefill, iterate = trainer._compiled(program)
+    _, init, prefill, iterate = trainer.compiled_program(cfg)
     initial = jax.eval_shape(init, jax.random.PRNGKey(0))
     filled = jax.eval_shape(prefill, initial)
     iterated, _ = jax.eval_shape(iterate, filled)
