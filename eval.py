@@ -14,13 +14,17 @@ import os
 import pathlib
 import sys
 
-import tyro
+from adasac_jax import runtime
 
-import envs
-from adasac_jax.algorithms import make_algorithm
-from adasac_jax.checkpoint import CheckpointError
-from adasac_jax.evaluation import markdown_table
-from adasac_jax.trainer import (
+runtime.apply_defaults()  # the same JAX settings as train.py, before JAX starts
+
+import tyro  # noqa: E402
+
+import envs  # noqa: E402
+from adasac_jax.algorithms import make_algorithm  # noqa: E402
+from adasac_jax.checkpoint import CheckpointError  # noqa: E402
+from adasac_jax.evaluation import markdown_table  # noqa: E402
+from adasac_jax.trainer import (  # noqa: E402
     evaluate_policy,
     load_policy_params,
     read_config,

@@ -9,6 +9,10 @@ JAX starts; the CPU scheduler flag alone by `avoid_cpu_hang`, which `import envs
   so runs can share a GPU and the peak memory we report is the run's own.
 - XLA_FLAGS += --xla_gpu_triton_gemm_any=True: Triton kernels for every matmul (MuJoCo
   Playground's setting; faster for small networks). No effect on a CPU.
+- JAX_COMPILATION_CACHE_DIR=$XDG_CACHE_HOME/adasac_jax/jax (~/.cache when XDG_CACHE_HOME is
+  unset): JAX's persistent compilation cache, so a second run of the same program (a resume,
+  another seed, eval.py) loads what the first compiled instead of compiling it again
+  (docs/benchmarks.md measures it). Set it to an empty string to turn the cache off.
 - XLA_FLAGS += --xla_cpu_enable_concurrency_optimized_scheduler=false: on the CPU (jax
   0.10.2), a loop over `mjx.step` of the default scene batched over 2048 or more envs never
   finishes with XLA's concurrency-optimised scheduler: every thread waits, none computes
@@ -30,7 +34,12 @@ CPU_FLAG = ("xla_cpu_enable_concurrency_optimized_scheduler", "false")
 def apply_defaults(environ=os.environ) -> dict[str, str]:
     """Sets the defaults that are unset; returns what it set. Call before importing jax."""
     applied = {}
-    for name, value in DEFAULTS.items():
+    cache_home = environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
+    defaults = {
+        **DEFAULTS,
+        "JAX_COMPILATION_CACHE_DIR": os.path.join(cache_home, "adasac_jax", "jax"),
+    }
+    for name, value in defaults.items():
         if name not in environ:
             environ[name] = applied[name] = value
     for flag in (GPU_FLAG, CPU_FLAG):

@@ -24,7 +24,11 @@ print(float(jax.jit(physics)(data).qpos.sum()))
 
 
 def test_defaults_fill_only_unset_variables():
-    environ = {"XLA_PYTHON_CLIENT_PREALLOCATE": "true", "XLA_FLAGS": "--xla_dump_to=/tmp/x"}
+    environ = {
+        "XLA_PYTHON_CLIENT_PREALLOCATE": "true",
+        "XLA_FLAGS": "--xla_dump_to=/tmp/x",
+        "XDG_CACHE_HOME": "/tmp/cache",
+    }
     applied = runtime.apply_defaults(environ)
     assert environ["XLA_PYTHON_CLIENT_PREALLOCATE"] == "true"  # the user's value stays
     assert environ["JAX_DEFAULT_MATMUL_PRECISION"] == "highest"
@@ -32,7 +36,12 @@ def test_defaults_fill_only_unset_variables():
         "--xla_dump_to=/tmp/x --xla_gpu_triton_gemm_any=True"
         " --xla_cpu_enable_concurrency_optimized_scheduler=false"
     )
-    assert set(applied) == {"JAX_DEFAULT_MATMUL_PRECISION", "XLA_FLAGS"}
+    assert environ["JAX_COMPILATION_CACHE_DIR"] == "/tmp/cache/adasac_jax/jax"
+    assert set(applied) == {
+        "JAX_DEFAULT_MATMUL_PRECISION",
+        "JAX_COMPILATION_CACHE_DIR",
+        "XLA_FLAGS",
+    }
 
 
 def test_a_flag_the_user_set_is_not_repeated():
@@ -40,8 +49,10 @@ def test_a_flag_the_user_set_is_not_repeated():
         "XLA_FLAGS": "--xla_gpu_triton_gemm_any=false"
         " --xla_cpu_enable_concurrency_optimized_scheduler=true",
         "JAX_DEFAULT_MATMUL_PRECISION": "default",
+        "JAX_COMPILATION_CACHE_DIR": "",  # the user turned the cache off
     }
     runtime.apply_defaults(environ)
+    assert environ["JAX_COMPILATION_CACHE_DIR"] == ""
     assert environ["XLA_FLAGS"] == (
         "--xla_gpu_triton_gemm_any=false --xla_cpu_enable_concurrency_optimized_scheduler=true"
     )
