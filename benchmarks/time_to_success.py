@@ -20,6 +20,7 @@ evaluation of the untrained policy) in that column.
 from __future__ import annotations
 
 import argparse
+import concurrent.futures
 import math
 import platform
 import time
@@ -59,11 +60,16 @@ def ours(algo: str, seed: int, args) -> dict:
     key = jax.random.PRNGKey(seed)
     tic = time.perf_counter()
     abstract = jax.eval_shape(init, key)
-    init = init.lower(key).compile()
-    prefill = prefill.lower(abstract).compile()
-    iterate = iterate.lower(abstract).compile()
     eval_key = jax.random.PRNGKey(seed + trainer.EVAL_SEED_OFFSET)
-    evaluate = evaluator.lower(abstract.policy_params, eval_key).compile()
+    lowered = [
+        init.lower(key), prefill.lower(abstract), iterate.lower(abstract),
+        evaluator.lower(abstract.policy_params, eval_key),
+    ]  # fmt: skip
+    if args.parallel_compile:  # XLA compiles outside the GIL: one thread per program
+        with concurrent.futures.ThreadPoolExecutor(len(lowered)) as pool:
+            init, prefill, iterate, evaluate = pool.map(lambda low: low.compile(), lowered)
+    else:
+        init, prefill, iterate, evaluate = (low.compile() for low in lowered)
     compile_s = time.perf_counter() - tic
     state = prefill(init(key))
     evals, next_eval, eval_s = [], 0, 0.0
@@ -162,6 +168,8 @@ def main() -> None:
     parser.add_argument("--eval-episodes", type=int, default=256)
     parser.add_argument("--eval-every", type=int, default=200_000, help="env steps")
     parser.add_argument("--budget-s", type=float, default=600.0)
+    parser.add_argument("--parallel-compile", action="store_true",
+                        help="compile our four programs in parallel threads")  # fmt: skip
     parser.add_argument("--brax-env-steps", type=int, default=50_000_000,
                         help="Brax's num_timesteps (stops at target or budget)")  # fmt: skip
     args = parser.parse_args()
@@ -170,7 +178,8 @@ def main() -> None:
           f"{platform.processor() or platform.machine()}, jax {jax.__version__}, "
           f"scene {args.scene}, preset {args.preset}, target {args.target:.0%} over "
           f"{args.eval_episodes} deterministic episodes every {args.eval_every:,} env steps, "
-          f"budget {args.budget_s:.0f} s")  # fmt: skip
+          f"budget {args.budget_s:.0f} s, {'parallel' if args.parallel_compile else 'serial'} "
+          f"compile, compile cache {jax.config.jax_compilation_cache_dir or 'off'}")  # fmt: skip
     header = False
     for seed in args.seeds:
         runs = [(ours, a) for a in args.algos] + [(brax_run, b) for b in args.brax]
