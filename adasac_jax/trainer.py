@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import concurrent.futures
 import dataclasses
 import functools
 import json
@@ -337,6 +338,7 @@ def train(args: TrainArgs) -> dict:
     wall_offset = 0.0
     if resuming and checkpointer.latest_step() is not None:
         state, had_buffer = checkpointer.restore(state)
+        compiling = compile_ahead(iterate, state)
         if not had_buffer:  # refill a replay buffer that was not saved (identity for PPO)
             state = prefill(state)
         rows = _read_metrics(metrics_path, int(state.counters.iteration))
@@ -346,7 +348,9 @@ def train(args: TrainArgs) -> dict:
     else:
         if writer:
             metrics_path.unlink(missing_ok=True)
+        compiling = compile_ahead(iterate, state)
         state = prefill(state)
+    iterate = compiling.result()
 
     start = time.perf_counter() - wall_offset
     total = cfg["total_env_steps"] or cfg["total_episodes"]
@@ -436,6 +440,24 @@ def _compiled(program_key: str):
         algo, jax.jit(init), jax.jit(prefill, donate_argnums=0),
         jax.jit(iterate, donate_argnums=0),
     )  # fmt: skip
+
+
+_EXECUTABLES: dict = {}
+_COMPILER = concurrent.futures.ThreadPoolExecutor(max_workers=2, thread_name_prefix="compile")
+
+
+def compile_ahead(jitted, *args) -> concurrent.futures.Future:
+    """`jitted` lowered for `args` now and compiled on a thread, so that what the caller does
+    next (prefill: its own compile and run) overlaps the compile (XLA releases the GIL while
+    it compiles). The future's executable is kept per function and argument signature, so a
+    second run in the process (a resume, a notebook) does not compile again."""
+    leaves, tree = jax.tree.flatten(args)
+    key = (jitted, tree, tuple((jax.typeof(x), x.sharding) for x in leaves))
+    if key not in _EXECUTABLES:
+        if len(_EXECUTABLES) >= 8:  # as many programs as compiled_program keeps
+            del _EXECUTABLES[next(iter(_EXECUTABLES))]
+        _EXECUTABLES[key] = _COMPILER.submit(jitted.lower(*args).compile)
+    return _EXECUTABLES[key]
 
 
 @functools.lru_cache(maxsize=8)

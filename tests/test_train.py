@@ -15,7 +15,7 @@ import time
 import numpy as np
 import pytest
 
-from adasac_jax.trainer import TrainArgs, TrainingDiverged, train
+from adasac_jax.trainer import TrainArgs, TrainingDiverged, compile_ahead, train
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 TINY = dict(scene="empty", preset="smoke", eval_episodes=8, progress=False)
@@ -28,6 +28,19 @@ def rows(run_dir):
 @pytest.fixture(scope="module")
 def out(tmp_path_factory):
     return tmp_path_factory.mktemp("runs")
+
+
+def test_compile_ahead_keeps_one_executable_per_signature():
+    import jax
+    import jax.numpy as jnp
+
+    double = jax.jit(lambda x: 2 * x)
+    x = jnp.ones(3, jnp.float32)
+    first = compile_ahead(double, x)
+    assert compile_ahead(double, jnp.zeros(3, jnp.float32)) is first  # same signature
+    assert compile_ahead(double, jnp.ones(4, jnp.float32)) is not first  # another shape
+    assert compile_ahead(double, jnp.asarray(1.0)) is not compile_ahead(double, jnp.float32(1))
+    np.testing.assert_array_equal(first.result()(x), [2.0, 2.0, 2.0])
 
 
 def test_short_run_logs_checkpoints_and_stays_finite(out):
