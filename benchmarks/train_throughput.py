@@ -19,6 +19,7 @@ Brax's float32. Prints a Markdown table with the device named.
 from __future__ import annotations
 
 import argparse
+import functools
 import math
 import platform
 import time
@@ -181,13 +182,18 @@ def main() -> None:
             overrides.setdefault("learning_starts", max(num_envs, 10_000))
             overrides["buffer_size"] = buffer_size or max(20 * num_envs, 200_000)
             if args.sizes_only:
-                rows = [sizes(algo, overrides, args.scene) for algo in args.algos]
+                runs = [
+                    functools.partial(sizes, algo, overrides, args.scene) for algo in args.algos
+                ]
             else:
-                rows = [ours(algo, overrides, args.iterations, args.scene) for algo in args.algos]
-            if args.brax and not args.sizes_only:
-                rows.append(brax_sac(overrides, args.brax_env_steps, args.scene))
-            for row in rows:
-                cells = [cell(name, value) for name, value in row.items()]
+                runs = [functools.partial(ours, algo, overrides, args.iterations, args.scene)
+                        for algo in args.algos]  # fmt: skip
+                if args.brax:
+                    runs.append(
+                        functools.partial(brax_sac, overrides, args.brax_env_steps, args.scene)
+                    )
+            for run in runs:  # each row as soon as it is measured
+                cells = [cell(name, value) for name, value in run().items()]
                 print("| " + " | ".join(cells) + " |", flush=True)
 
 
