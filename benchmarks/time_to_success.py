@@ -5,14 +5,16 @@ for our trainers and for Brax's own SAC and PPO on the same env.
     python benchmarks/time_to_success.py                                 # ours, gpu preset
     python benchmarks/time_to_success.py --algos improved_sac --brax sac ppo --seeds 0 1 2
 
-Ours: `python train.py`'s programs (the `gpu` preset unless `--preset`), compiled ahead of
-time so that compile time is also reported alone; every `--eval-every` env steps the policy
-plays `--eval-episodes` test episodes (the same layouts each time, keys no training run
-uses), the evaluation's time counted in the wall clock and also reported alone ("of which
-evaluating"; Brax's is not separable: nan). A run stops at the target or after
-`--budget-s` seconds. Brax: `brax.training.agents.{sac,ppo}.train` with the same preset
-values (benchmarks/brax_reference.py), its deterministic evaluator over the same number of
-episodes at the same interval, stopped from its progress callback; its compile time is not
+Ours: `python train.py`'s programs (the `gpu` preset unless `--preset`), compiled as train.py
+does (train_iteration, and here the evaluator too, compile on threads while prefill compiles
+and runs; `--serial-compile`: one after the other, as before 0.3.2), the time until all are
+compiled and the buffer is prefilled also reported alone ("compile+prefill s"); every
+`--eval-every` env steps the policy plays `--eval-episodes` test episodes (the same layouts
+each time, keys no training run uses), the evaluation's time counted in the wall clock and also
+reported alone ("of which evaluating"; Brax's is not separable: nan). A run stops at the target
+or after `--budget-s` seconds. Brax: `brax.training.agents.{sac,ppo}.train` with the same
+preset values (benchmarks/brax_reference.py), its deterministic evaluator over the same number
+of episodes at the same interval, stopped from its progress callback; its compile time is not
 separable, so the table gives its time to the first evaluation (compile, prefill, the
 evaluation of the untrained policy) in that column.
 """
@@ -20,7 +22,6 @@ evaluation of the untrained policy) in that column.
 from __future__ import annotations
 
 import argparse
-import concurrent.futures
 import math
 import platform
 import time
@@ -41,6 +42,7 @@ class Reached(Exception):
 def ours(algo: str, seed: int, args) -> dict:
     jax.clear_caches()
     trainer._compiled.cache_clear()
+    trainer._EXECUTABLES.clear()  # every run compiles (or reads the persistent cache) anew
     start = time.perf_counter()
     cfg = trainer.resolve(
         trainer.TrainArgs(
@@ -58,20 +60,24 @@ def ours(algo: str, seed: int, args) -> dict:
         make_evaluator(envs.NavEnv(scene), algo_fns.policy, args.eval_episodes, deterministic=True)
     )
     key = jax.random.PRNGKey(seed)
-    tic = time.perf_counter()
-    abstract = jax.eval_shape(init, key)
     eval_key = jax.random.PRNGKey(seed + trainer.EVAL_SEED_OFFSET)
-    lowered = [
-        init.lower(key), prefill.lower(abstract), iterate.lower(abstract),
-        evaluator.lower(abstract.policy_params, eval_key),
-    ]  # fmt: skip
-    if args.parallel_compile:  # XLA compiles outside the GIL: one thread per program
-        with concurrent.futures.ThreadPoolExecutor(len(lowered)) as pool:
-            init, prefill, iterate, evaluate = pool.map(lambda low: low.compile(), lowered)
-    else:
-        init, prefill, iterate, evaluate = (low.compile() for low in lowered)
+    tic = time.perf_counter()
+    if args.serial_compile:  # one program after the other (train.py before 0.3.2)
+        abstract = jax.eval_shape(init, key)
+        init, prefill, iterate, evaluate = (
+            init.lower(key).compile(), prefill.lower(abstract).compile(),
+            iterate.lower(abstract).compile(),
+            evaluator.lower(abstract.policy_params, eval_key).compile(),
+        )  # fmt: skip
+        state = prefill(init(key))
+    else:  # as train.py: train_iteration (and here the evaluator) compile while prefill runs
+        state = init(key)
+        iterating = trainer.compile_ahead(iterate, state)
+        evaluating = trainer.compile_ahead(evaluator, state.policy_params, eval_key)
+        state = prefill(state)
+        iterate, evaluate = iterating.result(), evaluating.result()
+    jax.block_until_ready(state)
     compile_s = time.perf_counter() - tic
-    state = prefill(init(key))
     evals, next_eval, eval_s = [], 0, 0.0
     while True:
         steps = int(state.counters.env_steps)
@@ -149,7 +155,7 @@ def row(name: str, seed: int, compile_s: float, evals: list, args) -> dict:
         f"reached {args.target:.0%}": "yes" if hit else "no",
         "seconds to target": hit[0] if hit else math.nan,
         "of which evaluating": hit[3] if hit else math.nan,
-        "compile s": compile_s,
+        "compile+prefill s": compile_s,
         "env steps at target": hit[1] if hit else "-",
         "best success": max((e[2] for e in evals), default=math.nan),
         "evaluations": len(evals),
@@ -168,8 +174,8 @@ def main() -> None:
     parser.add_argument("--eval-episodes", type=int, default=256)
     parser.add_argument("--eval-every", type=int, default=200_000, help="env steps")
     parser.add_argument("--budget-s", type=float, default=600.0)
-    parser.add_argument("--parallel-compile", action="store_true",
-                        help="compile our four programs in parallel threads")  # fmt: skip
+    parser.add_argument("--serial-compile", action="store_true",
+                        help="one program after the other (train.py before 0.3.2)")  # fmt: skip
     parser.add_argument("--brax-env-steps", type=int, default=50_000_000,
                         help="Brax's num_timesteps (stops at target or budget)")  # fmt: skip
     args = parser.parse_args()
@@ -178,7 +184,7 @@ def main() -> None:
           f"{platform.processor() or platform.machine()}, jax {jax.__version__}, "
           f"scene {args.scene}, preset {args.preset}, target {args.target:.0%} over "
           f"{args.eval_episodes} deterministic episodes every {args.eval_every:,} env steps, "
-          f"budget {args.budget_s:.0f} s, {'parallel' if args.parallel_compile else 'serial'} "
+          f"budget {args.budget_s:.0f} s, {'serial' if args.serial_compile else 'overlapped'} "
           f"compile, compile cache {jax.config.jax_compilation_cache_dir or 'off'}")  # fmt: skip
     header = False
     for seed in args.seeds:
