@@ -5,6 +5,7 @@ cores); runs of the same config in this process share the compiled program.
 """
 
 import json
+import logging
 import os
 import pathlib
 import signal
@@ -66,11 +67,16 @@ def test_short_run_logs_checkpoints_and_stays_finite(out):
     assert config["algo"] == algo and config["num_envs"] == 8
 
 
-def test_resume_equals_uninterrupted_run(out):
+def test_resume_equals_uninterrupted_run(out, caplog):
     common = dict(algo="improved_sac", out=str(out), checkpoint_every=3, **TINY)
     train(TrainArgs(total_env_steps=640, name="whole", **common))  # 160 prefill + 6 x 80
     train(TrainArgs(total_env_steps=400, name="split", **common))  # 3 iterations
-    train(TrainArgs(resume=str(out / "split"), total_env_steps=640, progress=False))
+    with caplog.at_level(logging.DEBUG, logger="jax._src.dispatch"):
+        train(TrainArgs(resume=str(out / "split"), total_env_steps=640, progress=False))
+    # Restored arrays are committed to a device, fresh ones are not: before 0.3.2 the jitted
+    # iteration compiled twice more on every resume (restored, then all-committed outputs).
+    compiled = [r.getMessage() for r in caplog.records if "XLA compilation of" in r.getMessage()]
+    assert not [m for m in compiled if "jit(train_iteration)" in m], compiled
     whole, split = rows(out / "whole"), rows(out / "split")
     assert len(whole) == len(split) == 6
     drop = ("wall_time", "env_steps_per_s")
