@@ -423,7 +423,10 @@ def compiled_program(cfg: dict):
     return _compiled(json.dumps(_program_key(cfg), sort_keys=True))
 
 
-@functools.lru_cache(maxsize=8)
+PROGRAMS_KEPT = 8  # training programs (and their executables) a process keeps compiled
+
+
+@functools.lru_cache(maxsize=PROGRAMS_KEPT)
 def _compiled(program_key: str):
     """The jitted functions of one training program, shared by runs of the same config in a
     process (a resumed run or a notebook's second run does not compile again)."""
@@ -454,7 +457,7 @@ def compile_ahead(jitted, *args) -> concurrent.futures.Future:
     leaves, tree = jax.tree.flatten(args)
     key = (jitted, tree, tuple((jax.typeof(x), x.sharding) for x in leaves))
     if key not in _EXECUTABLES:
-        if len(_EXECUTABLES) >= 8:  # as many programs as compiled_program keeps
+        if len(_EXECUTABLES) >= PROGRAMS_KEPT:
             del _EXECUTABLES[next(iter(_EXECUTABLES))]
         _EXECUTABLES[key] = _COMPILER.submit(jitted.lower(*args).compile)
     return _EXECUTABLES[key]
