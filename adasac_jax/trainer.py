@@ -8,6 +8,7 @@ import functools
 import json
 import os
 import pathlib
+import threading
 import time
 from typing import Literal
 
@@ -446,6 +447,7 @@ def _compiled(program_key: str):
 
 
 _EXECUTABLES: dict = {}
+_EXECUTABLES_LOCK = threading.RLock()  # a done callback may run on the compile thread
 _COMPILER = concurrent.futures.ThreadPoolExecutor(max_workers=2, thread_name_prefix="compile")
 
 
@@ -453,14 +455,24 @@ def compile_ahead(jitted, *args) -> concurrent.futures.Future:
     """`jitted` lowered for `args` now and compiled on a thread, so that what the caller does
     next (prefill: its own compile and run) overlaps the compile (XLA releases the GIL while
     it compiles). The future's executable is kept per function and argument signature, so a
-    second run in the process (a resume, a notebook) does not compile again."""
+    second run in the process (a resume, a notebook) does not compile again. A compile that
+    failed is not kept: the next call compiles again."""
     leaves, tree = jax.tree.flatten(args)
     key = (jitted, tree, tuple((jax.typeof(x), x.sharding) for x in leaves))
-    if key not in _EXECUTABLES:
-        if len(_EXECUTABLES) >= PROGRAMS_KEPT:
-            del _EXECUTABLES[next(iter(_EXECUTABLES))]
-        _EXECUTABLES[key] = _COMPILER.submit(jitted.lower(*args).compile)
-    return _EXECUTABLES[key]
+    with _EXECUTABLES_LOCK:
+        future = _EXECUTABLES.get(key)
+        if future is None:
+            if len(_EXECUTABLES) >= PROGRAMS_KEPT:
+                del _EXECUTABLES[next(iter(_EXECUTABLES))]
+            future = _EXECUTABLES[key] = _COMPILER.submit(jitted.lower(*args).compile)
+            future.add_done_callback(lambda done: done.exception() and _forget(key, done))
+    return future
+
+
+def _forget(key, future) -> None:
+    with _EXECUTABLES_LOCK:
+        if _EXECUTABLES.get(key) is future:
+            del _EXECUTABLES[key]
 
 
 @functools.lru_cache(maxsize=8)

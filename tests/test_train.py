@@ -44,6 +44,32 @@ def test_compile_ahead_keeps_one_executable_per_signature():
     np.testing.assert_array_equal(first.result()(x), [2.0, 2.0, 2.0])
 
 
+def test_compile_ahead_forgets_a_failed_compile():
+    """A compile that raised (out of memory, say) is compiled again on the next call."""
+    import jax.numpy as jnp
+
+    class FailsOnce:
+        calls = 0
+
+        def lower(self, *args):
+            return self
+
+        def compile(self):
+            self.calls += 1
+            if self.calls == 1:
+                raise RuntimeError("RESOURCE_EXHAUSTED while compiling")
+            return "executable"
+
+    flaky, x = FailsOnce(), jnp.ones(2)
+    failed = compile_ahead(flaky, x)
+    with pytest.raises(RuntimeError, match="RESOURCE_EXHAUSTED"):
+        failed.result()
+    deadline = time.monotonic() + 10  # the done callback runs on the compile thread
+    while compile_ahead(flaky, x) is failed and time.monotonic() < deadline:
+        time.sleep(0.01)
+    assert compile_ahead(flaky, x).result() == "executable" and flaky.calls == 2
+
+
 def test_short_run_logs_checkpoints_and_stays_finite(out):
     """Plain SAC; improved SAC's two switches are checked by the resume test below."""
     algo = "sac"
