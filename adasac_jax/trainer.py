@@ -352,6 +352,8 @@ def train(args: TrainArgs) -> dict:
         compiling = compile_ahead(iterate, state)
         state = prefill(state)
     iterate = compiling.result()
+    host_params = jax.device_get(state.policy_params)  # the final evaluation's argument
+    compile_evaluation(algo.policy, host_params, scene, cfg["eval_episodes"], cfg["seed"])
 
     start = time.perf_counter() - wall_offset
     total = cfg["total_env_steps"] or cfg["total_episodes"]
@@ -458,7 +460,7 @@ def compile_ahead(jitted, *args) -> concurrent.futures.Future:
     second run in the process (a resume, a notebook) does not compile again. A compile that
     failed is not kept: the next call compiles again."""
     leaves, tree = jax.tree.flatten(args)
-    key = (jitted, tree, tuple((jax.typeof(x), x.sharding) for x in leaves))
+    key = (jitted, tree, tuple((jax.typeof(x), getattr(x, "sharding", None)) for x in leaves))
     with _EXECUTABLES_LOCK:
         future = _EXECUTABLES.get(key)
         if future is None:
@@ -480,10 +482,22 @@ def _compiled_evaluator(policy, scene: envs.SceneConfig, episodes: int, determin
     return jax.jit(make_evaluator(envs.NavEnv(scene), policy, episodes, deterministic))
 
 
+def compile_evaluation(
+    policy, params, scene: envs.SceneConfig, episodes: int, seed: int, deterministic: bool = True
+) -> concurrent.futures.Future:
+    """The evaluator of evaluate_policy(...) with these arguments, compiling on a thread (train()
+    starts it with the first iteration, so that it compiles while training runs)."""
+    evaluator = _compiled_evaluator(policy, scene, episodes, deterministic)
+    return compile_ahead(evaluator, params, _evaluation_key(seed))
+
+
+def _evaluation_key(seed: int) -> jax.Array:
+    return jax.random.PRNGKey(seed + EVAL_SEED_OFFSET)
+
+
 def evaluate_policy(
     policy, params, scene: envs.SceneConfig, episodes: int, seed: int, deterministic: bool = True
 ) -> dict:
     """`episodes` test episodes on fresh layouts from keys no training run derives."""
-    evaluate = _compiled_evaluator(policy, scene, episodes, deterministic)
-    key = jax.random.PRNGKey(seed + EVAL_SEED_OFFSET)
-    return {"eval": summarise(jax.device_get(evaluate(params, key)))}
+    evaluate = compile_evaluation(policy, params, scene, episodes, seed, deterministic).result()
+    return {"eval": summarise(jax.device_get(evaluate(params, _evaluation_key(seed))))}
