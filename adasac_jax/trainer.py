@@ -116,6 +116,9 @@ class TrainArgs:
     """PPO: clip the value update around the rollout's values."""
     normalize_obs: bool = True
     """Normalise observations with running statistics."""
+    obstacle_contacts: bool = False
+    """Simulate the chassis's contact forces with walls and obstacles (envs.SceneConfig); a
+    collision ends the episode either way. Runs made before 0.4 had them on."""
     devices: int | None = None
     """Devices to split the envs, the replay buffer and each batch over (data parallelism;
     num_envs and batch_size must divide by it). Default: every device JAX sees."""
@@ -164,6 +167,7 @@ def resolve(args: TrainArgs) -> dict:
         preset=preset,
         seed=args.seed,
         normalize_obs=args.normalize_obs,
+        obstacle_contacts=args.obstacle_contacts,
         eval_episodes=args.eval_episodes,
         checkpoint_every=args.checkpoint_every,
         checkpoint_buffer=args.checkpoint_buffer,
@@ -201,7 +205,10 @@ def validate(cfg: dict) -> None:
 def scene_config(cfg: dict) -> envs.SceneConfig:
     scene = envs.default_config(cfg["scene"])
     weighting = "adaptive" if switches(cfg["algo"]).adaptive_reward else "fixed"
-    return scene.replace(reward=dataclasses.replace(scene.reward, weighting=weighting)).validate()
+    return scene.replace(
+        reward=dataclasses.replace(scene.reward, weighting=weighting),
+        obstacle_contacts=cfg["obstacle_contacts"],
+    ).validate()
 
 
 def read_config(run_dir: str | pathlib.Path) -> dict:
@@ -213,6 +220,7 @@ def read_config(run_dir: str | pathlib.Path) -> dict:
         cfg = json.loads(path.read_text())
         cfg["hidden"] = tuple(cfg["hidden"])
         cfg.setdefault("devices", 1)  # runs before data parallelism (0.3)
+        cfg.setdefault("obstacle_contacts", True)  # runs before 0.4 simulated them
     except (json.JSONDecodeError, KeyError, TypeError) as err:
         raise CheckpointError(f"{path} is corrupt ({type(err).__name__}: {err})") from err
     return cfg

@@ -2,6 +2,7 @@
 
     python benchmarks/env_throughput.py                       # default scene, this device
     python benchmarks/env_throughput.py --batches 1024 16384 65536 --beams 24 64 360
+    python benchmarks/env_throughput.py --obstacle-contacts off on  # the 0.4 change, same run
 
 Random actions, auto-reset on, one jitted lax.scan of `--steps` batched steps per measurement
 (compile excluded, timed over `--repeats` calls after one warm-up). Prints a Markdown table
@@ -17,8 +18,10 @@ import jax
 import envs
 
 
-def measure(scene: str, batch: int, beams: int, steps: int, repeats: int) -> tuple[float, float]:
-    env = envs.AutoReset(envs.make(scene, num_lidar_beams=beams))
+def measure(
+    scene: str, batch: int, beams: int, steps: int, repeats: int, contacts: bool
+) -> tuple[float, float]:
+    env = envs.AutoReset(envs.make(scene, num_lidar_beams=beams, obstacle_contacts=contacts))
     state = jax.jit(jax.vmap(env.reset))(jax.random.split(jax.random.PRNGKey(0), batch))
 
     @jax.jit
@@ -46,16 +49,24 @@ def main() -> None:
     parser.add_argument("--beams", type=int, nargs="+", default=[24, 64, 360])
     parser.add_argument("--steps", type=int, default=100)
     parser.add_argument("--repeats", type=int, default=3)
+    parser.add_argument("--obstacle-contacts", nargs="+", choices=["off", "on"], default=["off"],
+                        help="simulate the chassis's contacts with walls and obstacles "
+                        "(on: as before 0.4)")  # fmt: skip
     args = parser.parse_args()
     device = jax.devices()[0]
     print(f"device: {device.platform} {device.device_kind} x{jax.device_count()}, host: "
           f"{platform.processor() or platform.machine()}, jax {jax.__version__}, "
           f"scene {args.scene}")  # fmt: skip
-    print("| beams | batch | env steps/s | compile s |\n|---|---|---|---|")
-    for beams in args.beams:
-        for batch in args.batches:
-            sps, compile_s = measure(args.scene, batch, beams, args.steps, args.repeats)
-            print(f"| {beams} | {batch} | {sps:,.0f} | {compile_s:.1f} |", flush=True)
+    print("| obstacle contacts | beams | batch | env steps/s | compile s |\n|---|---|---|---|---|")
+    for contacts in args.obstacle_contacts:
+        for beams in args.beams:
+            for batch in args.batches:
+                sps, compile_s = measure(
+                    args.scene, batch, beams, args.steps, args.repeats, contacts == "on"
+                )
+                print(
+                    f"| {contacts} | {beams} | {batch} | {sps:,.0f} | {compile_s:.1f} |", flush=True
+                )
 
 
 if __name__ == "__main__":

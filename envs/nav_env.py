@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import jax
 import jax.numpy as jnp
+import mujoco
 import numpy as np
 from brax.envs import base as brax_base
 from flax import struct
@@ -50,6 +51,23 @@ def cast_lidar(
     return jnp.where(dist < 0, max_range, jnp.minimum(dist, max_range))
 
 
+def chassis_clearance(
+    m: mujoco.MjModel, d: mjx.Data, chassis: int, planes: np.ndarray, capsules: np.ndarray
+) -> jax.Array:
+    """Signed distances from the chassis sphere to the `planes` (walls) and `capsules`
+    (obstacles), as MuJoCo's sphere-plane and sphere-capsule contacts measure them (negative:
+    overlapping), read from the geom poses in `d`."""
+    centre, radius = d.geom_xpos[chassis], float(m.geom_size[chassis, 0])
+    normal = d.geom_xmat[planes][:, :, 2]
+    to_planes = jnp.sum(normal * (centre - d.geom_xpos[planes]), axis=-1) - radius
+    axis, mid = d.geom_xmat[capsules][:, :, 2], d.geom_xpos[capsules]
+    half = jnp.asarray(m.geom_size[capsules, 1], jnp.float32)
+    along = jnp.clip(jnp.sum(axis * (centre - mid), axis=-1), -half, half)
+    nearest = mid + along[:, None] * axis
+    to_capsules = jnp.linalg.norm(centre - nearest, axis=-1) - radius - m.geom_size[capsules, 0]
+    return jnp.concatenate([to_planes, to_capsules])
+
+
 class NavEnv(brax_base.Env):
     """Goal reaching among static pillars and moving obstacles (see docs/env.md)."""
 
@@ -58,6 +76,11 @@ class NavEnv(brax_base.Env):
         self.mj_model, self.ids = build_model(cfg)
         self.mjx_model = mjx.put_model(self.mj_model)
         self._data0 = mjx.make_data(self.mjx_model)
+        kinds = self.mj_model.geom_type[self.ids.obstacle_geoms]
+        self._wall_geoms = self.ids.obstacle_geoms[kinds == mujoco.mjtGeom.mjGEOM_PLANE]
+        self._capsule_geoms = self.ids.obstacle_geoms[kinds == mujoco.mjtGeom.mjGEOM_CAPSULE]
+        if len(self._wall_geoms) + len(self._capsule_geoms) != len(self.ids.obstacle_geoms):
+            raise ValueError("walls must be planes and obstacles capsules (chassis_clearance)")
         self._beam_angles = jnp.asarray(
             np.arange(cfg.num_lidar_beams) * 2 * np.pi / cfg.num_lidar_beams, dtype=jnp.float32
         )
@@ -247,10 +270,10 @@ class NavEnv(brax_base.Env):
         )
 
     def _chassis_touches_obstacle(self, data: mjx.Data) -> jax.Array:
-        contact = data._impl.contact
-        chassis = self.ids.chassis_geom
-        involved = (contact.geom1 == chassis) | (contact.geom2 == chassis)
-        return jnp.any(involved & (contact.dist < 0))
+        clearance = chassis_clearance(
+            self.mj_model, data, self.ids.chassis_geom, self._wall_geoms, self._capsule_geoms
+        )
+        return jnp.any(clearance < 0)
 
     def _observe(self, data, goal_xy, action, key) -> tuple[jax.Array, dict[str, jax.Array]]:
         cfg = self.cfg

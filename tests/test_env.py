@@ -9,7 +9,7 @@ from mujoco import mjx
 
 import envs
 from envs.layout import Layout, passage_width, sample_layout
-from envs.nav_env import LIDAR_GEOMGROUP
+from envs.nav_env import LIDAR_GEOMGROUP, chassis_clearance
 
 
 def make_layout(cfg, start=(0.0, 0.0), yaw=0.0, goal=(1.5, 1.5), obstacles=None):
@@ -147,6 +147,39 @@ def test_wall_collision_terminates(env, jit_step, jit_reset_to):
     states = drive(env, jit_step, jit_reset_to(jax.random.key(4), layout), [1.0, 0.0], 30)
     ends = [i for i, s in enumerate(states) if bool(s.done)]
     assert ends and float(states[ends[0]].metrics["collision"]) == 1.0
+
+
+def test_collision_distances_equal_mujocos_contacts():
+    """chassis_clearance gives the distances MJX's sphere-plane and sphere-capsule contacts
+    measure (where those contacts exist, obstacle_contacts on), at random poses among random
+    layouts, touching or not; with obstacle_contacts off the solver sees only the 3 wheel and
+    caster contacts."""
+    cfg = envs.default_config("dense").replace(obstacle_contacts=True)
+    on, off = envs.NavEnv(cfg), envs.NavEnv(cfg.replace(obstacle_contacts=False))
+    chassis = on.ids.chassis_geom
+
+    def distances(key):
+        k_layout, k_pose = jax.random.split(key)
+        data = on.reset_to(k_layout, sample_layout(k_layout, cfg)).pipeline_state
+        pose = jax.random.uniform(k_pose, (3,), minval=-1.0, maxval=1.0)
+        quat = jnp.array([jnp.cos(pose[2] * jnp.pi), 0, 0, jnp.sin(pose[2] * jnp.pi)])
+        qpos = data.qpos.at[:2].set(pose[:2] * cfg.arena_half_size).at[3:7].set(quat)
+        data = mjx.collision(on.mjx_model, mjx.kinematics(on.mjx_model, data.replace(qpos=qpos)))
+        contact = data._impl.contact
+        other = jnp.where(contact.geom1 == chassis, contact.geom2, contact.geom1)
+        involved = (contact.geom1 == chassis) | (contact.geom2 == chassis)
+        walls_then_capsules = np.concatenate([on._wall_geoms, on._capsule_geoms])
+        match = involved[None] & (other[None] == walls_then_capsules[:, None])
+        mujocos = jnp.sum(jnp.where(match, contact.dist[None], 0.0), axis=1)
+        ours = chassis_clearance(on.mj_model, data, chassis, on._wall_geoms, on._capsule_geoms)
+        return ours, mujocos, match.sum(1)
+
+    ours, mujocos, pairs = jax.jit(jax.vmap(distances))(jax.random.split(jax.random.key(7), 256))
+    assert np.all(np.asarray(pairs) == 1)  # one contact per wall and obstacle, none missed
+    np.testing.assert_allclose(ours, mujocos, atol=1e-5)
+    assert 0 < np.mean(np.asarray(ours).min(-1) < 0) < 0.9  # both kinds of pose were drawn
+    assert mjx.make_data(off.mjx_model)._impl.contact.dist.shape == (3,)
+    assert mjx.make_data(on.mjx_model)._impl.contact.dist.shape == (3 + len(pairs[0]),)
 
 
 def test_goal_success_and_time_limit(env, jit_step, jit_reset_to):

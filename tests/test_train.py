@@ -70,6 +70,20 @@ def test_compile_ahead_forgets_a_failed_compile():
     assert compile_ahead(flaky, x).result() == "executable" and flaky.calls == 2
 
 
+def test_runs_before_0_4_keep_their_obstacle_contacts(tmp_path):
+    """0.4 stopped simulating the chassis's obstacle contacts by default; a run saved before
+    (no obstacle_contacts in its config) resumes and evaluates with them, as it trained."""
+    from adasac_jax.trainer import read_config, resolve, scene_config
+
+    cfg = resolve(TrainArgs(algo="sac", **TINY))
+    assert cfg["obstacle_contacts"] is False and not scene_config(cfg).obstacle_contacts
+    on = resolve(TrainArgs(algo="sac", obstacle_contacts=True, **TINY))
+    assert scene_config(on).obstacle_contacts
+    old = {k: v for k, v in cfg.items() if k != "obstacle_contacts"}
+    (tmp_path / "config.json").write_text(json.dumps(old))
+    assert scene_config(read_config(tmp_path)).obstacle_contacts
+
+
 def test_short_run_logs_checkpoints_and_stays_finite(out):
     """Plain SAC; improved SAC's two switches are checked by the resume test below."""
     algo = "sac"

@@ -11,7 +11,9 @@
     0 floor, 1 walls and obstacles, 2 robot, 3 goal marker.
   Collision filtering (contype/conaffinity): floor 0/1, wheels and caster 1/0, chassis sphere 2/0,
   walls and obstacles 0/2.  So wheels and caster touch only the floor and the chassis only the
-  walls and obstacles; nothing else is even a candidate pair.
+  walls and obstacles; nothing else is even a candidate pair. envs/scene.py sets the chassis
+  sphere's contype to 0 unless the scene's obstacle_contacts is on: collisions are then
+  detected from distances alone (envs.nav_env.chassis_clearance).
 -->
 <mujoco model="diffdrive_arena">
   <compiler angle="radian" autolimits="true"/>
