@@ -108,10 +108,10 @@ class SceneConfig:
     """Physics timestep; control_dt / sim_dt substeps are taken per control step."""
     obstacle_contacts: bool = False
     """Simulate the chassis's contacts with walls and obstacles (their forces). A collision ends
-    the episode in the physics substep where it begins, so these forces would act only in the
-    rest of that last control step. Off, the solver has only the wheel and caster contacts with
-    the floor, and collisions are detected from the same sphere-plane and sphere-capsule
-    distances (envs.nav_env.chassis_clearance) either way."""
+    the episode at the end of the control step in which it begins, so these forces would act
+    only within that last step. Off, the solver has only the wheel and caster contacts with
+    the floor; collisions are detected from the same sphere-plane and sphere-capsule distances
+    (envs.nav_env.chassis_clearance) either way."""
     discrete_linear: tuple[float, ...] = (0.0, 0.5, 1.0)
     """Linear commands of the discrete action set (forward only: the goal is always ahead of
     some heading, and turning in place covers what backing up would)."""
