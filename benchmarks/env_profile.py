@@ -43,10 +43,15 @@ def profile(scene: str, batch: int, beams: int, steps: int, repeats: int) -> dic
     state = jax.jit(jax.vmap(wrapped.reset))(keys)
     raw = jax.jit(jax.vmap(env.reset))(keys)
     data = state.pipeline_state
-    data = data.replace(ctrl=jnp.full_like(data.ctrl, 5.0))
+    top = float(env.wheel_speeds(jnp.array([1.0, 1.0]))[1])  # the fastest wheel command
 
     def random_action(key):
         return jax.random.uniform(key, (batch, 2), minval=-1, maxval=1)
+
+    def random_ctrl(d, key):
+        """Random wheel speeds, as random actions give: a constant command lets the batched
+        solver stop early and under-states the physics by about a third."""
+        return d.replace(ctrl=jax.random.uniform(key, d.ctrl.shape, minval=-top, maxval=top))
 
     def ray_sum(d):
         return jnp.sum(jax.vmap(env.lidar)(d))
@@ -60,11 +65,17 @@ def profile(scene: str, batch: int, beams: int, steps: int, repeats: int) -> dic
         ),
         f"physics: {env.cfg.n_substeps} x mjx.step": (
             lambda d, k: jax.lax.fori_loop(
-                0, env.cfg.n_substeps, lambda _, d: jax.vmap(mjx.step, (None, 0))(m, d), d
+                0,
+                env.cfg.n_substeps,
+                lambda _, d: jax.vmap(mjx.step, (None, 0))(m, d),
+                random_ctrl(d, k),
             ),
             data,
         ),
-        "physics: 1 x mjx.step": (lambda d, k: jax.vmap(mjx.step, (None, 0))(m, d), data),
+        "physics: 1 x mjx.step": (
+            lambda d, k: jax.vmap(mjx.step, (None, 0))(m, random_ctrl(d, k)),
+            data,
+        ),
         "physics: 1 x mjx.collision": (lambda d, k: jax.vmap(mjx.collision, (None, 0))(m, d), data),
         f"lidar: {beams} x mjx.ray": (
             lambda d, k: d.replace(time=d.time + 1e-9 * ray_sum(d)),
