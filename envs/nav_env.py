@@ -76,11 +76,6 @@ class NavEnv(brax_base.Env):
         self.mj_model, self.ids = build_model(cfg)
         self.mjx_model = mjx.put_model(self.mj_model)
         self._data0 = mjx.make_data(self.mjx_model)
-        kinds = self.mj_model.geom_type[self.ids.obstacle_geoms]
-        self._wall_geoms = self.ids.obstacle_geoms[kinds == mujoco.mjtGeom.mjGEOM_PLANE]
-        self._capsule_geoms = self.ids.obstacle_geoms[kinds == mujoco.mjtGeom.mjGEOM_CAPSULE]
-        if len(self._wall_geoms) + len(self._capsule_geoms) != len(self.ids.obstacle_geoms):
-            raise ValueError("walls must be planes and obstacles capsules (chassis_clearance)")
         self._beam_angles = jnp.asarray(
             np.arange(cfg.num_lidar_beams) * 2 * np.pi / cfg.num_lidar_beams, dtype=jnp.float32
         )
@@ -271,7 +266,7 @@ class NavEnv(brax_base.Env):
 
     def _chassis_touches_obstacle(self, data: mjx.Data) -> jax.Array:
         clearance = chassis_clearance(
-            self.mj_model, data, self.ids.chassis_geom, self._wall_geoms, self._capsule_geoms
+            self.mj_model, data, self.ids.chassis_geom, self.ids.wall_geoms, self.ids.obstacle_geoms
         )
         return jnp.any(clearance < 0)
 

@@ -34,7 +34,10 @@ class SceneIds:
     obstacle_mocap: np.ndarray
     """mocap index of each obstacle, pillars first, then movers."""
     goal_mocap: int
+    wall_geoms: np.ndarray
+    """The four wall planes."""
     obstacle_geoms: np.ndarray
+    """The obstacle capsules, in obstacle_mocap's order."""
 
 
 def build_model(cfg: SceneConfig) -> tuple[mujoco.MjModel, SceneIds]:
@@ -98,8 +101,9 @@ def build_model(cfg: SceneConfig) -> tuple[mujoco.MjModel, SceneIds]:
         root_qvel=int(root.dofadr[0]),
         obstacle_mocap=np.array([model.body_mocapid[b] for b in obstacle_bodies], dtype=np.int32),
         goal_mocap=int(model.body_mocapid[model.body("goal").id]),
+        wall_geoms=np.array([model.geom(name).id for name in walls], dtype=np.int32),
         obstacle_geoms=np.array(
-            [g for g in range(model.ngeom) if model.geom_group[g] == OBSTACLE_GROUP], dtype=np.int32
+            [model.geom(f"{kind}_{i}").id for i, (kind, _, _) in enumerate(kinds)], dtype=np.int32
         ),
     )
     return model, ids

@@ -168,10 +168,12 @@ def test_collision_distances_equal_mujocos_contacts():
         contact = data._impl.contact
         other = jnp.where(contact.geom1 == chassis, contact.geom2, contact.geom1)
         involved = (contact.geom1 == chassis) | (contact.geom2 == chassis)
-        walls_then_capsules = np.concatenate([on._wall_geoms, on._capsule_geoms])
+        walls_then_capsules = np.concatenate([on.ids.wall_geoms, on.ids.obstacle_geoms])
         match = involved[None] & (other[None] == walls_then_capsules[:, None])
         mujocos = jnp.sum(jnp.where(match, contact.dist[None], 0.0), axis=1)
-        ours = chassis_clearance(on.mj_model, data, chassis, on._wall_geoms, on._capsule_geoms)
+        ours = chassis_clearance(
+            on.mj_model, data, chassis, on.ids.wall_geoms, on.ids.obstacle_geoms
+        )
         return ours, mujocos, match.sum(1)
 
     ours, mujocos, pairs = jax.jit(jax.vmap(distances))(jax.random.split(jax.random.key(7), 256))
