@@ -6,7 +6,9 @@
 Each row is one jitted lax.scan of `--steps` batched calls of that piece (compile excluded),
 so the rows add up roughly to the full step: the auto-reset step = the env step + a reset;
 the env step = `n_substeps` physics steps + the lidar + rewards and observation. The physics
-step is split further into collision detection (`mjx.collision`) and the rest.
+step is split further into collision detection (`mjx.collision`) and the rest. The physics rows
+draw random wheel commands, as the env's random actions do; one row holds a constant command
+instead, to show how much earlier the batched solver then stops.
 """
 
 import argparse
@@ -71,6 +73,12 @@ def profile(scene: str, batch: int, beams: int, steps: int, repeats: int) -> dic
                 random_ctrl(d, k),
             ),
             data,
+        ),
+        f"physics: {env.cfg.n_substeps} x mjx.step, one constant command": (
+            lambda d, k: jax.lax.fori_loop(
+                0, env.cfg.n_substeps, lambda _, d: jax.vmap(mjx.step, (None, 0))(m, d), d
+            ),
+            data.replace(ctrl=jnp.full_like(data.ctrl, top)),
         ),
         "physics: 1 x mjx.step": (
             lambda d, k: jax.vmap(mjx.step, (None, 0))(m, random_ctrl(d, k)),
