@@ -106,6 +106,11 @@ class SceneConfig:
     """Seconds per control step."""
     sim_dt: float = 0.025
     """Physics timestep; control_dt / sim_dt substeps are taken per control step."""
+    solver_iterations: int = 4
+    """Newton solver iterations per physics step (MuJoCo's opt.iterations; batched, the loop
+    runs until the slowest env of the batch converges or this many)."""
+    solver_ls_iterations: int = 8
+    """Line-search iterations per solver iteration (opt.ls_iterations)."""
     obstacle_contacts: bool = False
     """Simulate the chassis's contacts with walls and obstacles (their forces). A collision ends
     the episode at the end of the control step in which it begins, so these forces would act
@@ -145,6 +150,8 @@ class SceneConfig:
             "control_dt": self.control_dt,
             "sim_dt": self.sim_dt,
             "layout_candidates": self.layout_candidates,
+            "solver_iterations": self.solver_iterations,
+            "solver_ls_iterations": self.solver_ls_iterations,
         }
         for key, value in positive.items():
             if not value > 0:

@@ -44,6 +44,8 @@ def build_model(cfg: SceneConfig) -> tuple[mujoco.MjModel, SceneIds]:
     """Returns the compiled model of `cfg` and the ids the env uses."""
     spec = mujoco.MjSpec.from_file(str(ASSET))
     spec.option.timestep = cfg.sim_dt
+    spec.option.iterations = cfg.solver_iterations
+    spec.option.ls_iterations = cfg.solver_ls_iterations
     if not cfg.obstacle_contacts:  # the chassis proxy stays, for the collision distances
         spec.geom("chassis").contype = 0
     h = cfg.arena_half_size

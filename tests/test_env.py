@@ -10,6 +10,7 @@ from mujoco import mjx
 import envs
 from envs.layout import Layout, passage_width, sample_layout
 from envs.nav_env import LIDAR_GEOMGROUP, chassis_clearance
+from envs.scene import build_model
 
 
 def make_layout(cfg, start=(0.0, 0.0), yaw=0.0, goal=(1.5, 1.5), obstacles=None):
@@ -342,11 +343,24 @@ def test_contract_every_scene(name):
         ({"num_pillars": 60}, "num_pillars=60"),
         ({"sim_dt": 0.03}, "control_dt"),
         ({"mover_speed": (0.2, 0.1)}, "mover_speed"),
+        ({"solver_iterations": 0}, "solver_iterations must be positive, got 0"),
+        ({"solver_ls_iterations": -1}, "solver_ls_iterations"),
     ],
 )
 def test_bad_config_raises_naming_the_value(overrides, message):
     with pytest.raises(ValueError, match=message):
         envs.default_config("dynamic").replace(**overrides).validate()
+
+
+def test_solver_iterations_reach_the_model():
+    """The scene's solver settings are the compiled model's and MJX's (default 4 / 8)."""
+    default = build_model(envs.default_config("dynamic"))[0].opt
+    assert (default.iterations, default.ls_iterations) == (4, 8)
+    cfg = envs.default_config("dynamic").replace(solver_iterations=2, solver_ls_iterations=3)
+    model = build_model(cfg)[0]
+    assert (model.opt.iterations, model.opt.ls_iterations) == (2, 3)
+    mx = mjx.put_model(model)
+    assert (mx.opt.iterations, mx.opt.ls_iterations) == (2, 3)
 
 
 def test_unknown_scene():
