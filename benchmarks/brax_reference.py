@@ -4,6 +4,10 @@
   `restore_device_put_replicated` puts it back as `jax.device_put` of the value stacked once
   per device (what the old function returned), only when JAX lacks it.
 - Brax's trainers keep `done` as float32 while ours is bool: `FloatDone` casts at the boundary.
+- Brax's auto-reset returns a finished env to its cached first pipeline_state and obs but
+  leaves `info` as the episode left it: `RestartsInfo` restarts our env's own episode fields
+  with them (before 2026-12-15 it did not, and our step counter, never reset, ended every step
+  after an env's 300th: Brax's trainers then learned from one-step episodes).
 - `sac_kwargs` / `ppo_kwargs` translate our preset fields into the trainers' arguments, so
   that both sides train with the same envs, batch, updates per step and network.
 Brax's own wrappers (episode counter, auto-reset to the cached first state of each env)
@@ -44,8 +48,27 @@ class FloatDone(brax_base.Wrapper):
         return nxt.replace(done=nxt.done.astype(jnp.float32))
 
 
-def brax_env(scene: str) -> FloatDone:
-    return FloatDone(envs.make(scene))
+class RestartsInfo(brax_base.Wrapper):
+    """When an episode ends, resets our env's own `info` fields (its step counter, goal, the
+    movers' velocities, previous action and goal distance, path length) to the first state's,
+    as Brax's AutoResetWrapper does with pipeline_state and obs. The noise key runs on."""
+
+    def reset(self, rng):
+        state = self.env.reset(rng)
+        first = {k: v for k, v in state.info.items() if k != "rng"}
+        return state.replace(info={**state.info, "first_info": first})
+
+    def step(self, state, action):
+        nxt = self.env.step(state, action)
+        first = nxt.info["first_info"]
+        restarted = {k: jnp.where(nxt.done, v, nxt.info[k]) for k, v in first.items()}
+        return nxt.replace(info={**nxt.info, **restarted})
+
+
+def brax_env(scene: str, **overrides) -> FloatDone:
+    """Our NavEnv as Brax's trainers take it (they add their own episode and auto-reset
+    wrappers)."""
+    return FloatDone(RestartsInfo(envs.make(scene, **overrides)))
 
 
 def sac_kwargs(cfg: dict, env) -> dict:
