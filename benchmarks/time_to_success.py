@@ -4,6 +4,7 @@ for our trainers and for Brax's own SAC and PPO on the same env.
 
     python benchmarks/time_to_success.py                                 # ours, gpu preset
     python benchmarks/time_to_success.py --algos improved_sac --brax sac ppo --seeds 0 1 2
+    python benchmarks/time_to_success.py --algos improved_sac --set grad_updates_per_step=16
 
 Ours: `python train.py`'s programs (the `gpu` preset unless `--preset`), compiled as train.py
 does (train_iteration, and here the evaluator too, compile on threads while prefill compiles
@@ -22,6 +23,8 @@ evaluation of the untrained policy) in that column.
 from __future__ import annotations
 
 import argparse
+import ast
+import dataclasses
 import math
 import platform
 import time
@@ -52,6 +55,7 @@ def ours(algo: str, seed: int, args) -> dict:
             seed=seed,
             total_env_steps=10**12,
             progress=False,
+            **args.set,
         )  # fmt: skip
     )
     algo_fns, init, prefill, iterate = trainer.compiled_program(cfg)
@@ -103,13 +107,13 @@ def brax_run(which: str, seed: int, args) -> dict:
     if which == "sac":
         from brax.training.agents.sac import train as brax_train
 
-        cfg = preset_values(args.preset, "sac")
+        cfg = {**preset_values(args.preset, "sac"), **args.set}
         env = brax_reference.brax_env(args.scene)
         kwargs = brax_reference.sac_kwargs(cfg, env)
     else:
         from brax.training.agents.ppo import train as brax_train
 
-        cfg = preset_values(args.preset, "ppo")
+        cfg = {**preset_values(args.preset, "ppo"), **args.set}
         env = brax_reference.brax_env(args.scene)
         kwargs = brax_reference.ppo_kwargs(cfg, env)
     budget_steps = args.brax_env_steps
@@ -163,6 +167,21 @@ def row(name: str, seed: int, compile_s: float, evals: list, args) -> dict:
     }
 
 
+def overrides(pairs: list[str]) -> dict:
+    """`KEY=VALUE` pairs as train.py's fields (`grad_updates_per_step=16`, `hidden=(512,512)`)."""
+    fields = {f.name for f in dataclasses.fields(trainer.TrainArgs)}
+    result = {}
+    for pair in pairs:
+        key, sep, text = pair.partition("=")
+        if not sep or key not in fields:
+            raise SystemExit(f"--set {pair!r}: expected KEY=VALUE with KEY a train.py field")
+        try:
+            result[key] = ast.literal_eval(text)
+        except (ValueError, SyntaxError):
+            result[key] = text
+    return result
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--algos", nargs="*", default=["improved_sac", "sac", "ppo", "qlearning"])
@@ -178,14 +197,19 @@ def main() -> None:
                         help="one program after the other (train.py before 0.3.2)")  # fmt: skip
     parser.add_argument("--brax-env-steps", type=int, default=50_000_000,
                         help="Brax's num_timesteps (stops at target or budget)")  # fmt: skip
+    parser.add_argument("--set", nargs="+", default=[], metavar="KEY=VALUE",
+                        help="override preset values, for ours and Brax's alike "
+                        "(e.g. grad_updates_per_step=16 num_envs=1024)")  # fmt: skip
     args = parser.parse_args()
+    args.set = overrides(args.set)
     device = jax.devices()[0]
     print(f"device: {device.platform} {device.device_kind}, host: "
           f"{platform.processor() or platform.machine()}, jax {jax.__version__}, "
           f"scene {args.scene}, preset {args.preset}, target {args.target:.0%} over "
           f"{args.eval_episodes} deterministic episodes every {args.eval_every:,} env steps, "
           f"budget {args.budget_s:.0f} s, {'serial' if args.serial_compile else 'overlapped'} "
-          f"compile, compile cache {jax.config.jax_compilation_cache_dir or 'off'}")  # fmt: skip
+          f"compile, compile cache {jax.config.jax_compilation_cache_dir or 'off'}"
+          + "".join(f", {k}={v}" for k, v in args.set.items()))  # fmt: skip
     header = False
     for seed in args.seeds:
         runs = [(ours, a) for a in args.algos] + [(brax_run, b) for b in args.brax]
