@@ -87,12 +87,12 @@ def ours(algo: str, seed: int, args) -> dict:
         steps = int(state.counters.env_steps)
         if steps >= next_eval:
             tic = time.perf_counter()
-            success = float(
-                np.mean(jax.device_get(evaluate(state.policy_params, eval_key)["success"]))
-            )
+            outcome = jax.device_get(evaluate(state.policy_params, eval_key))
+            success = float(np.mean(outcome["success"]))
             eval_s += time.perf_counter() - tic
             evals.append((time.perf_counter() - start, steps, success, eval_s))
-            report(f"ours: {algo}", seed, evals[-1])
+            failures = {k: float(np.mean(outcome[k])) for k in ("collision", "timeout")}
+            report(f"ours: {algo}", seed, evals[-1], failures)
             next_eval = steps + args.eval_every
             if success >= args.target or evals[-1][0] > args.budget_s:
                 break
@@ -144,11 +144,13 @@ def brax_run(which: str, seed: int, args) -> dict:
     return row(f"brax.training {which.upper()}", seed, first, evals, args)
 
 
-def report(name: str, seed: int, evaluation: tuple) -> None:
-    """One line per evaluation, as it happens: the learning curve behind the table's row."""
+def report(name: str, seed: int, evaluation: tuple, failures: dict | None = None) -> None:
+    """One line per evaluation, as it happens: the learning curve behind the table's row (for
+    ours, also how the other episodes ended)."""
     seconds, steps, success, _ = evaluation
-    print(f"  {name}, seed {seed}: {seconds:7.1f} s, {steps:>12,} env steps, success {success:.3f}",
-          flush=True)  # fmt: skip
+    ends = "".join(f", {k} {v:.3f}" for k, v in (failures or {}).items())
+    print(f"  {name}, seed {seed}: {seconds:7.1f} s, {steps:>12,} env steps, "
+          f"success {success:.3f}{ends}", flush=True)  # fmt: skip
 
 
 def row(name: str, seed: int, compile_s: float, evals: list, args) -> dict:
