@@ -3,32 +3,45 @@
     python benchmarks/env_throughput.py                       # default scene, this device
     python benchmarks/env_throughput.py --batches 1024 16384 65536 --beams 24 64 360
     python benchmarks/env_throughput.py --obstacle-contacts off on  # the 0.4 change, same run
+    python benchmarks/env_throughput.py --auto-reset ours brax      # our env under Brax's wrappers
 
 Random actions, auto-reset on, one jitted lax.scan of `--steps` batched steps per measurement
-(compile excluded, timed over `--repeats` calls after one warm-up). Prints a Markdown table
-with the device named.
+(compile excluded, timed over `--repeats` calls after one warm-up). `--auto-reset brax` steps
+the same env inside Brax's training wrappers instead of ours (an episode counter, and an
+auto-reset that returns each env to its cached first state instead of drawing a new layout),
+as Brax's trainers do. Prints a Markdown table with the device named.
 """
 
 import argparse
 import platform
 import time
 
+import brax_reference
 import jax
+from brax.envs.wrappers import training as brax_wrappers
 
 import envs
 
 
 def measure(
-    scene: str, batch: int, beams: int, steps: int, repeats: int, contacts: bool
+    scene: str, batch: int, beams: int, steps: int, repeats: int, contacts: bool, auto_reset: str
 ) -> tuple[float, float]:
-    env = envs.AutoReset(envs.make(scene, num_lidar_beams=beams, obstacle_contacts=contacts))
-    state = jax.jit(jax.vmap(env.reset))(jax.random.split(jax.random.PRNGKey(0), batch))
+    options = dict(num_lidar_beams=beams, obstacle_contacts=contacts)
+    keys = jax.random.split(jax.random.PRNGKey(0), batch)
+    if auto_reset == "brax":  # batched inside (Brax's VmapWrapper)
+        raw = brax_reference.brax_env(scene, **options)
+        env = brax_wrappers.wrap(raw, episode_length=raw.unwrapped.cfg.episode_length)
+        reset, step = env.reset, env.step
+    else:
+        env = envs.AutoReset(envs.make(scene, **options))
+        reset, step = jax.vmap(env.reset), jax.vmap(env.step)
+    state = jax.jit(reset)(keys)
 
     @jax.jit
     def rollout(state, key):
         def body(state, key):
             action = jax.random.uniform(key, (batch, 2), minval=-1, maxval=1)
-            return jax.vmap(env.step)(state, action), None
+            return step(state, action), None
 
         return jax.lax.scan(body, state, jax.random.split(key, steps))[0]
 
@@ -52,21 +65,26 @@ def main() -> None:
     parser.add_argument("--obstacle-contacts", nargs="+", choices=["off", "on"], default=["off"],
                         help="simulate the chassis's contacts with walls and obstacles "
                         "(on: as before 0.4)")  # fmt: skip
+    parser.add_argument("--auto-reset", nargs="+", choices=["ours", "brax"], default=["ours"],
+                        help="ours: envs.AutoReset (a new layout per episode); brax: Brax's "
+                        "training wrappers (back to each env's first state)")  # fmt: skip
     args = parser.parse_args()
     device = jax.devices()[0]
     print(f"device: {device.platform} {device.device_kind} x{jax.device_count()}, host: "
           f"{platform.processor() or platform.machine()}, jax {jax.__version__}, "
           f"scene {args.scene}")  # fmt: skip
-    print("| obstacle contacts | beams | batch | env steps/s | compile s |\n|---|---|---|---|---|")
-    for contacts in args.obstacle_contacts:
-        for beams in args.beams:
-            for batch in args.batches:
-                sps, compile_s = measure(
-                    args.scene, batch, beams, args.steps, args.repeats, contacts == "on"
-                )
-                print(
-                    f"| {contacts} | {beams} | {batch} | {sps:,.0f} | {compile_s:.1f} |", flush=True
-                )
+    print("| auto-reset | obstacle contacts | beams | batch | env steps/s | compile s |\n|"
+          + "---|" * 6)  # fmt: skip
+    for auto_reset in args.auto_reset:
+        for contacts in args.obstacle_contacts:
+            for beams in args.beams:
+                for batch in args.batches:
+                    sps, compile_s = measure(
+                        args.scene, batch, beams, args.steps, args.repeats, contacts == "on",
+                        auto_reset,
+                    )  # fmt: skip
+                    print(f"| {auto_reset} | {contacts} | {beams} | {batch} | {sps:,.0f} | "
+                          f"{compile_s:.1f} |", flush=True)  # fmt: skip
 
 
 if __name__ == "__main__":
