@@ -51,29 +51,31 @@ def rollout(
 
         state = jax.vmap(env.reset)(keys)
         data = state.pipeline_state
-        root_x = data.qpos[:, ids.root_qpos] + nudge
-        state = state.replace(
-            pipeline_state=data.replace(qpos=data.qpos.at[:, ids.root_qpos].set(root_x))
-        )
-        return jax.lax.scan(body, state, actions)[1]
+        data = data.replace(qpos=data.qpos.at[:, ids.root_qpos].add(nudge))
+        return jax.lax.scan(body, state.replace(pipeline_state=data), actions)[1]
 
     return jax.device_get(run(jax.random.split(key_reset, episodes), actions))
 
 
+def ending(r: dict) -> tuple[np.ndarray, np.ndarray]:
+    """Per episode: the step it ended on (-1: not within the steps) and how (0: not, 1: success,
+    2: collision)."""
+    ends = r["collision"] | r["success"]
+    step = np.where(ends.any(0), ends.argmax(0), -1)
+    collided = r["collision"][np.maximum(step, 0), np.arange(step.size)]
+    return step, np.where(step < 0, 0, 1 + collided)
+
+
 def compare(off: dict, on: dict) -> dict[str, float]:
-    """Differences over the steps where neither episode had ended (its last step excluded)."""
-    ended = lambda r: np.cumsum(r["collision"] | r["success"], axis=0) > 0  # noqa: E731
-    end_off, end_on = ended(off), ended(on)
-    # The step on which an episode ends is the one where the contact forces may differ.
-    running = ~np.concatenate([np.zeros_like(end_off[:1]), end_off[:-1] | end_on[:-1]])
-    running &= ~(end_off | end_on)
+    """Differences over the steps where neither episode had ended, the step on which one ends
+    (where the contact forces may differ) excluded."""
+    (t_off, how_off), (t_on, how_on) = ending(off), ending(on)
+    last = np.where(t_off < 0, t_on, np.where(t_on < 0, t_off, np.minimum(t_off, t_on)))
+    steps = np.arange(off["qpos"].shape[0])[:, None]
+    running = (last < 0) | (steps < last)
     qpos = np.where(running[..., None], np.abs(off["qpos"] - on["qpos"]), 0).max(axis=(0, 2))
     gap = np.where(running[..., None], np.abs(off["clearance"] - on["clearance"]), 0).max()
-    first = lambda e: np.where(e.any(0), e.argmax(0), -1)  # noqa: E731
-    cause = lambda r, t: np.where(t < 0, 0, np.take_along_axis(  # noqa: E731
-        r["collision"], np.maximum(t, 0)[None], 0)[0] + 1)  # fmt: skip
-    t_off, t_on = first(end_off), first(end_on)
-    same_end = (t_off == t_on) & (cause(off, t_off) == cause(on, t_on))
+    same_end = (t_off == t_on) & (how_off == how_on)
     return {
         "episodes": qpos.size,
         "collided": int(np.sum(off["collision"].any(0))),
