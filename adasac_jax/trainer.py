@@ -119,6 +119,9 @@ class TrainArgs:
     obstacle_contacts: bool = False
     """Simulate the chassis's contact forces with walls and obstacles (envs.SceneConfig); a
     collision ends the episode either way. Runs made before 0.4 had them on."""
+    lidar_frames: int = 1
+    """Lidar scans in the observation (envs.SceneConfig): 1 is the paper's single scan; from 2
+    the scans of the control steps before it are appended, so the movers' motion is seen."""
     devices: int | None = None
     """Devices to split the envs, the replay buffer and each batch over (data parallelism;
     num_envs and batch_size must divide by it). Default: every device JAX sees."""
@@ -168,6 +171,7 @@ def resolve(args: TrainArgs) -> dict:
         seed=args.seed,
         normalize_obs=args.normalize_obs,
         obstacle_contacts=args.obstacle_contacts,
+        lidar_frames=args.lidar_frames,
         eval_episodes=args.eval_episodes,
         checkpoint_every=args.checkpoint_every,
         checkpoint_buffer=args.checkpoint_buffer,
@@ -202,12 +206,16 @@ def validate(cfg: dict) -> None:
     scene_config(cfg)
 
 
+SCENE_FIELDS = ("obstacle_contacts", "lidar_frames")
+"""The TrainArgs fields that are envs.SceneConfig fields."""
+
+
 def scene_config(cfg: dict) -> envs.SceneConfig:
     scene = envs.default_config(cfg["scene"])
     weighting = "adaptive" if switches(cfg["algo"]).adaptive_reward else "fixed"
     return scene.replace(
         reward=dataclasses.replace(scene.reward, weighting=weighting),
-        obstacle_contacts=cfg["obstacle_contacts"],
+        **{key: cfg[key] for key in SCENE_FIELDS},
     ).validate()
 
 
@@ -221,6 +229,7 @@ def read_config(run_dir: str | pathlib.Path) -> dict:
         cfg["hidden"] = tuple(cfg["hidden"])
         cfg.setdefault("devices", 1)  # runs before data parallelism (0.3)
         cfg.setdefault("obstacle_contacts", True)  # runs before 0.4 simulated them
+        cfg.setdefault("lidar_frames", 1)  # runs before 0.5 saw one scan
     except (json.JSONDecodeError, KeyError, TypeError) as err:
         raise CheckpointError(f"{path} is corrupt ({type(err).__name__}: {err})") from err
     return cfg

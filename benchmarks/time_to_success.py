@@ -108,13 +108,13 @@ def brax_run(which: str, seed: int, args) -> dict:
         from brax.training.agents.sac import train as brax_train
 
         cfg = {**preset_values(args.preset, "sac"), **args.set}
-        env = brax_reference.brax_env(args.scene)
+        env = brax_reference.brax_env(args.scene, **scene_overrides(args.set))
         kwargs = brax_reference.sac_kwargs(cfg, env)
     else:
         from brax.training.agents.ppo import train as brax_train
 
         cfg = {**preset_values(args.preset, "ppo"), **args.set}
-        env = brax_reference.brax_env(args.scene)
+        env = brax_reference.brax_env(args.scene, **scene_overrides(args.set))
         kwargs = brax_reference.ppo_kwargs(cfg, env)
     budget_steps = args.brax_env_steps
     evals = []
@@ -142,6 +142,11 @@ def brax_run(which: str, seed: int, args) -> dict:
         pass
     first = evals[0][0] if evals else math.nan
     return row(f"brax.training {which.upper()}", seed, first, evals, args)
+
+
+def scene_overrides(values: dict) -> dict:
+    """The `--set` values that are scene fields (train.py passes them to envs.SceneConfig)."""
+    return {k: v for k, v in values.items() if k in trainer.SCENE_FIELDS}
 
 
 def report(name: str, seed: int, evaluation: tuple, failures: dict | None = None) -> None:

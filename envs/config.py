@@ -100,6 +100,10 @@ class SceneConfig:
     """Max range of the lidar in metres (the TurtleBot3 LDS-01 reads 3.5 m)."""
     lidar_noise_std: float = 0.0
     """Standard deviation of additive Gaussian range noise in metres."""
+    lidar_frames: int = 1
+    """Lidar scans in the observation: the current one (the paper's observation) and, from 2,
+    the `lidar_frames - 1` scans of the control steps before it, appended at the end of the
+    observation (so that a policy can see how the movers move)."""
     episode_length: int = 300
     """Control steps before truncation."""
     control_dt: float = 0.1
@@ -161,6 +165,8 @@ class SceneConfig:
                 raise ValueError(f"{key} must be non-negative, got {getattr(self, key)!r}")
         if not 1 <= self.num_lidar_beams <= 360:
             raise ValueError(f"num_lidar_beams must be in [1, 360], got {self.num_lidar_beams!r}")
+        if not 1 <= self.lidar_frames <= 8:
+            raise ValueError(f"lidar_frames must be in [1, 8], got {self.lidar_frames!r}")
         for key in ("discrete_linear", "discrete_angular"):
             values = getattr(self, key)
             if not values or any(abs(v) > 1 for v in values):

@@ -89,7 +89,7 @@ class NavEnv(brax_base.Env):
 
     @property
     def observation_size(self) -> int:
-        return self.cfg.num_lidar_beams + 7
+        return self.cfg.num_lidar_beams * self.cfg.lidar_frames + 7
 
     @property
     def action_size(self) -> int:
@@ -123,6 +123,8 @@ class NavEnv(brax_base.Env):
 
         zero_action = jnp.zeros(2)
         obs, sensed = self._observe(data, layout.goal_xy, zero_action, k_noise)
+        beams = self.cfg.num_lidar_beams  # no scans before the first: it stands for them
+        obs = jnp.concatenate([obs, jnp.tile(obs[:beams], self.cfg.lidar_frames - 1)])
         d_goal = sensed["distance_to_goal"]
         info = {
             "rng": rng,
@@ -176,6 +178,7 @@ class NavEnv(brax_base.Env):
 
         rng, k_noise = jax.random.split(info["rng"])
         obs, sensed = self._observe(data, info["goal_xy"], action, k_noise)
+        obs = self._with_history(obs, state.obs)
         d_cur = sensed["distance_to_goal"]
         success = (d_cur < cfg.goal_radius) & ~collision
         terminated = success | collision
@@ -269,6 +272,17 @@ class NavEnv(brax_base.Env):
             self.mj_model, data, self.ids.chassis_geom, self.ids.wall_geoms, self.ids.obstacle_geoms
         )
         return jnp.any(clearance < 0)
+
+    def _with_history(self, obs: jax.Array, prev_obs: jax.Array) -> jax.Array:
+        """`obs` (one scan) followed by the `lidar_frames - 1` latest scans of `prev_obs`: its
+        own current scan, then the older ones it carries. Read back from the observation, the
+        history adds nothing to the state."""
+        beams, frames = self.cfg.num_lidar_beams, self.cfg.lidar_frames
+        if frames == 1:
+            return obs
+        single = beams + 7
+        older = prev_obs[single : single + (frames - 2) * beams]
+        return jnp.concatenate([obs, prev_obs[:beams], older])
 
     def _observe(self, data, goal_xy, action, key) -> tuple[jax.Array, dict[str, jax.Array]]:
         cfg = self.cfg

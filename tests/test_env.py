@@ -345,11 +345,46 @@ def test_contract_every_scene(name):
         ({"mover_speed": (0.2, 0.1)}, "mover_speed"),
         ({"solver_iterations": 0}, "solver_iterations must be positive, got 0"),
         ({"solver_ls_iterations": -1}, "solver_ls_iterations"),
+        ({"lidar_frames": 0}, "lidar_frames must be in"),
+        ({"lidar_frames": 9}, "lidar_frames must be in"),
     ],
 )
 def test_bad_config_raises_naming_the_value(overrides, message):
     with pytest.raises(ValueError, match=message):
         envs.default_config("dynamic").replace(**overrides).validate()
+
+
+def test_lidar_frames_append_the_previous_scans_and_restart_with_each_episode():
+    """With lidar_frames=3 the observation is the single-scan one followed by the scans of the
+    two steps before (the first scan standing in for those before an episode's start), the same
+    physics underneath; an auto-reset starts the history anew."""
+    beams, frames, length = 8, 3, 4
+    single_env = envs.AutoReset(envs.make("dynamic", num_lidar_beams=beams, episode_length=length))
+    stacked_env = envs.AutoReset(
+        envs.make("dynamic", num_lidar_beams=beams, episode_length=length, lidar_frames=frames)
+    )
+    assert stacked_env.observation_size == beams * frames + 7
+    actions = jax.random.uniform(jax.random.PRNGKey(1), (2 * length + 1, 2), minval=-1.0)
+
+    def rollout(env):
+        def step(state, action):
+            state = env.step(state, action)
+            return state, (state.obs, state.done)
+
+        first = env.reset(jax.random.PRNGKey(0))
+        _, (obs, done) = jax.lax.scan(step, first, actions)
+        return jnp.concatenate([first.obs[None], obs]), jnp.concatenate([jnp.zeros(1, bool), done])
+
+    single, _ = jax.jit(lambda: rollout(single_env))()
+    stacked, done = jax.jit(lambda: rollout(stacked_env))()
+    single, stacked, done = np.asarray(single), np.asarray(stacked), np.asarray(done)
+    assert done.sum() == 2  # two episodes end (time limit): the history restarts twice
+    np.testing.assert_allclose(stacked[:, : beams + 7], single, atol=1e-6)
+    scans = single[:, :beams]
+    for t in range(len(scans)):
+        start = max((i for i in range(t + 1) if i == 0 or done[i]), default=0)
+        expected = [scans[max(t - k, start)] for k in (1, 2)]
+        np.testing.assert_allclose(stacked[t, beams + 7 :], np.concatenate(expected), atol=1e-6)
 
 
 def test_solver_iterations_reach_the_model():

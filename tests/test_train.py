@@ -70,7 +70,7 @@ def test_compile_ahead_forgets_a_failed_compile():
     assert compile_ahead(flaky, x).result() == "executable" and flaky.calls == 2
 
 
-def test_runs_before_0_4_keep_their_obstacle_contacts(tmp_path):
+def test_old_runs_keep_their_scene(tmp_path):
     """0.4 stopped simulating the chassis's obstacle contacts by default; a run saved before
     (no obstacle_contacts in its config) resumes and evaluates with them, as it trained."""
     from adasac_jax.trainer import read_config, resolve, scene_config
@@ -79,9 +79,12 @@ def test_runs_before_0_4_keep_their_obstacle_contacts(tmp_path):
     assert cfg["obstacle_contacts"] is False and not scene_config(cfg).obstacle_contacts
     on = resolve(TrainArgs(algo="sac", obstacle_contacts=True, **TINY))
     assert scene_config(on).obstacle_contacts
-    old = {k: v for k, v in cfg.items() if k != "obstacle_contacts"}
+    old = {k: v for k, v in cfg.items() if k not in ("obstacle_contacts", "lidar_frames")}
     (tmp_path / "config.json").write_text(json.dumps(old))
     assert scene_config(read_config(tmp_path)).obstacle_contacts
+    assert scene_config(read_config(tmp_path)).lidar_frames == 1  # one scan before 0.5
+    stacked = resolve(TrainArgs(algo="sac", lidar_frames=2, **TINY))
+    assert scene_config(stacked).lidar_frames == 2
 
 
 def test_short_run_logs_checkpoints_and_stays_finite(out):
