@@ -378,7 +378,7 @@ def test_lidar_frames_append_the_previous_scans_and_restart_with_each_episode():
     single, _ = jax.jit(lambda: rollout(single_env))()
     stacked, done = jax.jit(lambda: rollout(stacked_env))()
     single, stacked, done = np.asarray(single), np.asarray(stacked), np.asarray(done)
-    assert done.sum() == 2  # two episodes end (time limit): the history restarts twice
+    assert done.sum() == 2  # two episodes end: the history restarts twice
     np.testing.assert_allclose(stacked[:, : beams + 7], single, atol=1e-6)
     scans = single[:, :beams]
     for t in range(len(scans)):
