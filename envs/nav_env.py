@@ -280,7 +280,7 @@ class NavEnv(brax_base.Env):
         beams, frames = self.cfg.num_lidar_beams, self.cfg.lidar_frames
         if frames == 1:
             return obs
-        single = beams + 7
+        single = obs.shape[0]
         older = prev_obs[single : single + (frames - 2) * beams]
         return jnp.concatenate([obs, prev_obs[:beams], older])
 

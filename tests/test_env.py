@@ -382,7 +382,7 @@ def test_lidar_frames_append_the_previous_scans_and_restart_with_each_episode():
     np.testing.assert_allclose(stacked[:, : beams + 7], single, atol=1e-6)
     scans = single[:, :beams]
     for t in range(len(scans)):
-        start = max((i for i in range(t + 1) if i == 0 or done[i]), default=0)
+        start = max(i for i in range(t + 1) if i == 0 or done[i])  # the episode's first step
         expected = [scans[max(t - k, start)] for k in (1, 2)]
         np.testing.assert_allclose(stacked[t, beams + 7 :], np.concatenate(expected), atol=1e-6)
 

@@ -71,8 +71,8 @@ def test_compile_ahead_forgets_a_failed_compile():
 
 
 def test_old_runs_keep_their_scene(tmp_path):
-    """0.4 stopped simulating the chassis's obstacle contacts by default; a run saved before
-    (no obstacle_contacts in its config) resumes and evaluates with them, as it trained."""
+    """A run saved before a scene field existed resumes and evaluates in the scene it trained
+    in: with the obstacle contacts (off by default from 0.4) and one lidar scan (0.5)."""
     from adasac_jax.trainer import read_config, resolve, scene_config
 
     cfg = resolve(TrainArgs(algo="sac", **TINY))
@@ -81,8 +81,8 @@ def test_old_runs_keep_their_scene(tmp_path):
     assert scene_config(on).obstacle_contacts
     old = {k: v for k, v in cfg.items() if k not in ("obstacle_contacts", "lidar_frames")}
     (tmp_path / "config.json").write_text(json.dumps(old))
-    assert scene_config(read_config(tmp_path)).obstacle_contacts
-    assert scene_config(read_config(tmp_path)).lidar_frames == 1  # one scan before 0.5
+    restored = scene_config(read_config(tmp_path))
+    assert restored.obstacle_contacts and restored.lidar_frames == 1
     stacked = resolve(TrainArgs(algo="sac", lidar_frames=2, **TINY))
     assert scene_config(stacked).lidar_frames == 2
 
