@@ -119,7 +119,10 @@ _SAC = {
     "cpu": dict(
         num_envs=32,
         batch_size=256,
-        buffer_size=200_000,
+        # 1M, not the 200k the budget fills: a run extended past 200k env steps keeps its
+        # first transitions (0.6; over four seeds 92% mean success from 404k to 844k env
+        # steps against 87% with 200k, docs/benchmarks.md).
+        buffer_size=1_000_000,
         grad_updates_per_step=2,
         steps_per_iteration=25,
         learning_starts=4_000,
