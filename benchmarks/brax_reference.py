@@ -9,7 +9,10 @@
   with them (before 2026-12-15 it did not, and our step counter, never reset, ended every step
   after an env's 300th: Brax's trainers then learned from one-step episodes).
 - `sac_kwargs` / `ppo_kwargs` translate our preset fields into the trainers' arguments, so
-  that both sides train with the same envs, batch, updates per step and network.
+  that both sides train with the same envs, batch, updates per step and network, and are
+  evaluated deterministically as ours are (Brax's SAC samples its evaluation actions by
+  default; before 2026-12-15's third session its time to success was measured so). What has
+  no argument stays Brax's: SAC's temperature starts at 1 (ours at `init_alpha`, 0.2).
 Brax's own wrappers (episode counter, auto-reset to the cached first state of each env)
 replace our AutoReset inside its trainers.
 """
@@ -86,6 +89,7 @@ def sac_kwargs(cfg: dict, env) -> dict:
         min_replay_size=cfg["learning_starts"],
         max_replay_size=cfg["buffer_size"],
         grad_updates_per_step=cfg["grad_updates_per_step"],
+        deterministic_eval=True,  # Brax's SAC samples its evaluation actions unless told
         network_factory=functools.partial(
             sac_networks.make_sac_networks, hidden_layer_sizes=tuple(cfg["hidden"])
         ),

@@ -6,10 +6,13 @@ import sys
 import jax
 import jax.numpy as jnp
 import numpy as np
+import pytest
 from brax.envs.wrappers import training as brax_wrappers
 
 sys.path.insert(0, str(pathlib.Path(__file__).parents[1] / "benchmarks"))
 import brax_reference  # noqa: E402
+
+from adasac_jax.algorithms import preset_values  # noqa: E402
 
 
 def test_episodes_restart_whole_under_brax_auto_reset():
@@ -31,3 +34,14 @@ def test_episodes_restart_whole_under_brax_auto_reset():
     ended = (np.arange(1, steps + 1) % length == 0)[:, None]
     np.testing.assert_array_equal(dones, np.broadcast_to(ended, dones.shape).astype(np.float32))
     np.testing.assert_array_equal(np.stack(counters)[-1], (steps % length) * np.ones(batch))
+
+
+@pytest.mark.parametrize("algo", ["sac", "ppo"])
+def test_brax_trainers_are_evaluated_deterministically(algo):
+    """Time to success is defined on a deterministic evaluation. Brax's SAC samples its
+    evaluation actions unless asked not to, which at its initial temperature of 1 is close to
+    random: the first GPU run of its time to success was measured so."""
+    env = brax_reference.brax_env("empty")
+    kwargs = getattr(brax_reference, f"{algo}_kwargs")(preset_values("gpu", algo), env)
+    assert kwargs["deterministic_eval"] is True
+    assert kwargs["num_envs"] == preset_values("gpu", algo)["num_envs"]
