@@ -41,7 +41,7 @@ def test_brax_trainers_are_evaluated_deterministically(algo):
     """Time to success is defined on a deterministic evaluation. Brax's SAC samples its
     evaluation actions unless asked not to, which at its initial temperature of 1 is close to
     random: the first GPU run of its time to success was measured so."""
-    env = brax_reference.brax_env("empty")
-    kwargs = getattr(brax_reference, f"{algo}_kwargs")(preset_values("gpu", algo), env)
+    values = preset_values("gpu", algo)
+    kwargs = getattr(brax_reference, f"{algo}_kwargs")(values, brax_reference.brax_env("empty"))
     assert kwargs["deterministic_eval"] is True
-    assert kwargs["num_envs"] == preset_values("gpu", algo)["num_envs"]
+    assert kwargs["num_envs"] == values["num_envs"]
