@@ -95,10 +95,14 @@ def make_algorithm(algo: str, values: dict, env, shards: Shards = ONE_DEVICE) ->
 #         follow Brax's and MuJoCo Playground's defaults for tasks of this size.
 # smoke : seconds on a CPU (tiny networks, 8 envs): for tests and for trying the pipeline.
 _SHARED = {
-    "smoke": dict(hidden=(32, 32), total_env_steps=960, total_episodes=None),
-    "cpu": dict(hidden=(256, 256), total_env_steps=200_000, total_episodes=None),
-    "paper": dict(hidden=(256, 256), gamma=0.95, total_env_steps=None, total_episodes=1000),
-    "gpu": dict(hidden=(256, 256), total_env_steps=5_000_000, total_episodes=None),
+    "smoke": dict(hidden=(32, 32), activation="relu", total_env_steps=960, total_episodes=None),
+    "cpu": dict(hidden=(256, 256), activation="relu", total_env_steps=200_000, total_episodes=None),
+    "paper": dict(
+        hidden=(256, 256), activation="relu", gamma=0.95, total_env_steps=None, total_episodes=1000
+    ),
+    "gpu": dict(
+        hidden=(256, 256), activation="relu", total_env_steps=5_000_000, total_episodes=None
+    ),
 }
 _SAC = {
     "smoke": dict(

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from adasac_jax.networks import ACTIVATIONS
+
 
 def positive(cfg, *keys: str) -> None:
     """Counts that must be at least 1."""
@@ -30,9 +32,14 @@ def in_unit_interval(cfg, *keys: str) -> None:
             raise ValueError(f"{key} must be in [0, 1], got {getattr(cfg, key)}")
 
 
-def hidden_sizes(cfg) -> None:
+def network(cfg) -> None:
+    """The hidden sizes and the activation name."""
     if any(h < 1 for h in cfg.hidden) or not cfg.hidden:
         raise ValueError(f"hidden sizes must be positive, got {cfg.hidden}")
+    if cfg.activation not in ACTIVATIONS:
+        raise ValueError(
+            f"unknown activation {cfg.activation!r}; choose one of {', '.join(ACTIVATIONS)}"
+        )
 
 
 def replay(cfg) -> None:

@@ -39,6 +39,8 @@ class DQNConfig:
     batch_size: int = 256
     buffer_size: int = 100_000
     hidden: tuple[int, ...] = (256, 256)
+    activation: str = "relu"
+    """Hidden-layer activation of every network (networks.ACTIVATIONS)."""
     grad_updates_per_step: int = 2
     steps_per_iteration: int = 50
     learning_starts: int = 5_000
@@ -59,7 +61,7 @@ class DQNConfig:
         config_checks.positive(self, "num_envs", "batch_size", "buffer_size",
                                "grad_updates_per_step", "steps_per_iteration",
                                "eps_decay_steps")  # fmt: skip
-        config_checks.hidden_sizes(self)
+        config_checks.network(self)
         config_checks.greater_than_zero(self, "learning_rate", "tau", "max_grad_norm")
         config_checks.in_unit_interval(self, "gamma", "eps_start", "eps_end")
         config_checks.replay(self)
@@ -110,7 +112,7 @@ def make_dqn(config: DQNConfig, env, shards: Shards = ONE_DEVICE) -> Algorithm:
     table = jnp.asarray(env.discrete_actions, jnp.float32)
     num_actions = table.shape[0]
     obs_size = env.observation_size
-    q_net = QNetwork(hidden=cfg.hidden, num_actions=num_actions)
+    q_net = QNetwork(hidden=cfg.hidden, num_actions=num_actions, activation=cfg.activation)
     optimizer = optax.chain(
         optax.clip_by_global_norm(cfg.max_grad_norm),
         optax.inject_hyperparams(optax.adam)(learning_rate=cfg.learning_rate),

@@ -11,19 +11,23 @@ import jax.numpy as jnp
 LOG_STD_MIN = -5.0
 LOG_STD_MAX = 2.0
 
+ACTIVATIONS = {"relu": nn.relu, "swish": nn.swish, "tanh": nn.tanh, "elu": nn.elu}
+"""Hidden-layer activations by name (swish is SiLU, x * sigmoid(x), brax's default)."""
+
 
 class MLP(nn.Module):
-    """Dense layers with ReLU between them (none after the last)."""
+    """Dense layers with `activation` between them (none after the last)."""
 
     sizes: Sequence[int]
     activate_final: bool = False
+    activation: str = "relu"
 
     @nn.compact
     def __call__(self, x: jax.Array) -> jax.Array:
         for i, size in enumerate(self.sizes):
             x = nn.Dense(size, kernel_init=nn.initializers.lecun_uniform())(x)
             if i < len(self.sizes) - 1 or self.activate_final:
-                x = nn.relu(x)
+                x = ACTIVATIONS[self.activation](x)
         return x
 
 
@@ -32,10 +36,11 @@ class GaussianActor(nn.Module):
 
     hidden: Sequence[int]
     action_size: int
+    activation: str = "relu"
 
     @nn.compact
     def __call__(self, obs: jax.Array) -> tuple[jax.Array, jax.Array]:
-        x = MLP(self.hidden, activate_final=True)(obs)
+        x = MLP(self.hidden, activate_final=True, activation=self.activation)(obs)
         mean = nn.Dense(self.action_size)(x)
         log_std = nn.Dense(self.action_size)(x)
         return mean, jnp.clip(log_std, LOG_STD_MIN, LOG_STD_MAX)
@@ -45,12 +50,13 @@ class TwinCritic(nn.Module):
     """Two independent Q(s, a) heads; returns shape (2, ...)."""
 
     hidden: Sequence[int]
+    activation: str = "relu"
 
     @nn.compact
     def __call__(self, obs: jax.Array, action: jax.Array) -> jax.Array:
         x = jnp.concatenate([obs, action], axis=-1)
-        q1 = MLP((*self.hidden, 1))(x)[..., 0]
-        q2 = MLP((*self.hidden, 1))(x)[..., 0]
+        q1 = MLP((*self.hidden, 1), activation=self.activation)(x)[..., 0]
+        q2 = MLP((*self.hidden, 1), activation=self.activation)(x)[..., 0]
         return jnp.stack([q1, q2])
 
 
@@ -58,10 +64,11 @@ class ValueNetwork(nn.Module):
     """State value V(s) (PPO's critic)."""
 
     hidden: Sequence[int]
+    activation: str = "relu"
 
     @nn.compact
     def __call__(self, obs: jax.Array) -> jax.Array:
-        return MLP((*self.hidden, 1))(obs)[..., 0]
+        return MLP((*self.hidden, 1), activation=self.activation)(obs)[..., 0]
 
 
 class QNetwork(nn.Module):
@@ -69,10 +76,11 @@ class QNetwork(nn.Module):
 
     hidden: Sequence[int]
     num_actions: int
+    activation: str = "relu"
 
     @nn.compact
     def __call__(self, obs: jax.Array) -> jax.Array:
-        return MLP((*self.hidden, self.num_actions))(obs)
+        return MLP((*self.hidden, self.num_actions), activation=self.activation)(obs)
 
 
 def tanh_gaussian_sample(

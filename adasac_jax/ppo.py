@@ -47,6 +47,8 @@ class PPOConfig:
     num_minibatches: int = 8
     update_epochs: int = 4
     hidden: tuple[int, ...] = (256, 256)
+    activation: str = "relu"
+    """Hidden-layer activation of every network (networks.ACTIVATIONS)."""
     normalize_obs: bool = True
     normalize_advantages: bool = True
     clip_value: bool = True
@@ -62,7 +64,7 @@ class PPOConfig:
     def validate(self) -> PPOConfig:
         config_checks.positive(self, "num_envs", "steps_per_iteration", "num_minibatches",
                                "update_epochs")  # fmt: skip
-        config_checks.hidden_sizes(self)
+        config_checks.network(self)
         config_checks.greater_than_zero(self, "learning_rate", "clip_eps", "max_grad_norm")
         config_checks.in_unit_interval(self, "gamma", "gae_lambda")
         config_checks.non_negative(self, "vf_coef", "ent_coef")
@@ -137,8 +139,8 @@ def make_ppo(config: PPOConfig, env, shards: Shards = ONE_DEVICE) -> Algorithm:
     local_batch = cfg.local_batch(shards)
     action_size = env.action_size
     obs_size = env.observation_size
-    actor = GaussianActor(hidden=cfg.hidden, action_size=action_size)
-    critic = ValueNetwork(hidden=cfg.hidden)
+    actor = GaussianActor(hidden=cfg.hidden, action_size=action_size, activation=cfg.activation)
+    critic = ValueNetwork(hidden=cfg.hidden, activation=cfg.activation)
     optimizer = optax.chain(
         optax.clip_by_global_norm(cfg.max_grad_norm),
         optax.inject_hyperparams(optax.adam)(learning_rate=cfg.learning_rate),

@@ -46,6 +46,8 @@ class SACConfig:
     batch_size: int = 256
     buffer_size: int = 100_000
     hidden: tuple[int, ...] = (256, 256)
+    activation: str = "relu"
+    """Hidden-layer activation of every network (networks.ACTIVATIONS)."""
     grad_updates_per_step: int = 4
     steps_per_iteration: int = 50
     learning_starts: int = 5_000
@@ -66,7 +68,7 @@ class SACConfig:
     def validate(self) -> SACConfig:
         config_checks.positive(self, "num_envs", "batch_size", "buffer_size",
                                "grad_updates_per_step", "steps_per_iteration")  # fmt: skip
-        config_checks.hidden_sizes(self)
+        config_checks.network(self)
         config_checks.greater_than_zero(self, "actor_lr", "critic_lr", "alpha_lr", "init_alpha",
                                         "tau")  # fmt: skip
         config_checks.in_unit_interval(self, "gamma")
@@ -117,8 +119,8 @@ def make_sac(config: SACConfig, env, shards: Shards = ONE_DEVICE) -> Algorithm:
     buffer_capacity = buffer_rows(cfg.buffer_size, cfg.num_envs) * local_envs
     action_size = env.action_size
     obs_size = env.observation_size
-    actor = GaussianActor(hidden=cfg.hidden, action_size=action_size)
-    critic = TwinCritic(hidden=cfg.hidden)
+    actor = GaussianActor(hidden=cfg.hidden, action_size=action_size, activation=cfg.activation)
+    critic = TwinCritic(hidden=cfg.hidden, activation=cfg.activation)
     actor_opt = optax.inject_hyperparams(optax.adam)(learning_rate=cfg.actor_lr)
     critic_opt = optax.inject_hyperparams(optax.adam)(learning_rate=cfg.critic_lr)
     alpha_opt = optax.inject_hyperparams(optax.adam)(learning_rate=cfg.alpha_lr)

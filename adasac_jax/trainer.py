@@ -66,6 +66,8 @@ class TrainArgs:
     """Batched env steps per iteration (one jitted call, one log line); PPO's rollout length."""
     hidden: tuple[int, ...] | None = None
     """Hidden layer sizes of every network (the same torso for every algorithm)."""
+    activation: str | None = None
+    """Hidden-layer activation of every network: relu, swish (SiLU, brax's default), tanh, elu."""
     gamma: float | None = None
     """Discount factor (the paper uses 0.95)."""
     batch_size: int | None = None

@@ -12,7 +12,9 @@
   that both sides train with the same envs, batch, updates per step and network, and are
   evaluated deterministically as ours are (Brax's SAC samples its evaluation actions by
   default; before 2026-12-15's third session its time to success was measured so). What has
-  no argument stays Brax's: SAC's temperature starts at 1 (ours at `init_alpha`, 0.2).
+  no argument stays Brax's: SAC's temperature starts at 1 (ours at `init_alpha`, 0.2). The
+  hidden activation is ours too (`activation`): Brax's PPO networks default to swish, and
+  before 0.7 its PPO ran with swish against our ReLU.
 Brax's own wrappers (episode counter, auto-reset to the cached first state of each env)
 replace our AutoReset inside its trainers.
 """
@@ -26,6 +28,7 @@ import jax.numpy as jnp
 from brax.envs import base as brax_base
 
 import envs
+from adasac_jax.networks import ACTIVATIONS
 
 
 def restore_device_put_replicated() -> None:
@@ -91,7 +94,9 @@ def sac_kwargs(cfg: dict, env) -> dict:
         grad_updates_per_step=cfg["grad_updates_per_step"],
         deterministic_eval=True,  # Brax's SAC samples its evaluation actions unless told
         network_factory=functools.partial(
-            sac_networks.make_sac_networks, hidden_layer_sizes=tuple(cfg["hidden"])
+            sac_networks.make_sac_networks,
+            hidden_layer_sizes=tuple(cfg["hidden"]),
+            activation=ACTIVATIONS[cfg["activation"]],
         ),
     )
 
@@ -122,5 +127,6 @@ def ppo_kwargs(cfg: dict, env) -> dict:
             ppo_networks.make_ppo_networks,
             policy_hidden_layer_sizes=hidden,
             value_hidden_layer_sizes=hidden,
+            activation=ACTIVATIONS[cfg["activation"]],  # Brax's PPO would use swish
         ),
     )

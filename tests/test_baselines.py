@@ -8,7 +8,12 @@ import pytest
 import envs
 from adasac_jax import losses
 from adasac_jax.dqn import DQNConfig, DQNHyperparams, epsilon, make_dqn
-from adasac_jax.networks import QNetwork, tanh_gaussian_entropy, tanh_gaussian_log_prob
+from adasac_jax.networks import (
+    QNetwork,
+    ValueNetwork,
+    tanh_gaussian_entropy,
+    tanh_gaussian_log_prob,
+)
 from adasac_jax.normalizer import normalize
 from adasac_jax.ppo import PPOConfig, make_ppo
 from adasac_jax.probe_envs import ContinuousBandit, DiscreteChain, Reach1D
@@ -121,9 +126,11 @@ def test_ppo_learns_bandit():
     assert all(bool(v) for k, v in metrics.items() if k.startswith("finite/"))
 
 
-def test_ppo_learns_reach_1d():
+@pytest.mark.parametrize("activation", ["relu", "swish"])
+def test_ppo_learns_reach_1d(activation):
     cfg = PPOConfig(num_envs=32, steps_per_iteration=32, num_minibatches=4, update_epochs=4,
-                    hidden=(64, 64), learning_rate=1e-3, gamma=0.9)  # fmt: skip
+                    hidden=(64, 64), learning_rate=1e-3, gamma=0.9,
+                    activation=activation)  # fmt: skip
     ppo = make_ppo(cfg, envs.AutoReset(Reach1D()))
     state, metrics = run(ppo, 40)
     obs = jnp.array([[0.0, 0.8], [-0.4, 1.2], [0.4, 0.4]])
@@ -182,6 +189,8 @@ def test_train_iteration_traced_once(which):
         (PPOConfig, {"clip_eps": 0.0}, "clip_eps must be > 0"),
         (PPOConfig, {"gae_lambda": 1.5}, "gae_lambda must be in"),
         (PPOConfig, {"ent_coef": -0.1}, "ent_coef must be non-negative"),
+        (PPOConfig, {"activation": "gelu"}, "unknown activation 'gelu'; choose one of relu"),
+        (DQNConfig, {"activation": "Swish"}, "unknown activation 'Swish'"),
         (DQNConfig, {"eps_end": 2.0}, "eps_end must be in"),
         (DQNConfig, {"learning_rate": 0.0}, "learning_rate must be > 0"),
         (DQNConfig, {"batch_size": 20_000}, "batch_size=20000 is larger than buffer_size=10000"),
@@ -191,3 +200,17 @@ def test_bad_config(cls, overrides, message):
     base = PPO_PROBE if cls is PPOConfig else DQN_PROBE
     with pytest.raises(ValueError, match=message):
         cls(**{**base, **overrides}).validate()
+
+
+@pytest.mark.parametrize("activation", ["relu", "swish", "tanh", "elu"])
+def test_networks_use_the_named_activation(activation):
+    net = ValueNetwork(hidden=(5, 3), activation=activation)
+    obs = jax.random.normal(jax.random.PRNGKey(1), (4, 2))
+    params = net.init(jax.random.PRNGKey(0), obs)["params"]
+    act = {"relu": jax.nn.relu, "swish": jax.nn.silu, "tanh": jnp.tanh, "elu": jax.nn.elu}
+    x = obs
+    for i in range(3):
+        layer = params["MLP_0"][f"Dense_{i}"]
+        x = x @ layer["kernel"] + layer["bias"]
+        x = act[activation](x) if i < 2 else x[..., 0]
+    np.testing.assert_allclose(net.apply({"params": params}, obs), x, rtol=1e-5, atol=1e-6)

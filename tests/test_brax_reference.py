@@ -45,3 +45,25 @@ def test_brax_trainers_are_evaluated_deterministically(algo):
     kwargs = getattr(brax_reference, f"{algo}_kwargs")(values, brax_reference.brax_env("empty"))
     assert kwargs["deterministic_eval"] is True
     assert kwargs["num_envs"] == values["num_envs"]
+
+
+@pytest.mark.parametrize("algo", ["sac", "ppo"])
+@pytest.mark.parametrize("activation", ["relu", "swish"])
+def test_brax_trainers_get_our_network(algo, activation):
+    """The same network on both sides: Brax's PPO networks default to swish, its SAC's to
+    ReLU; each is given ours."""
+    values = {**preset_values("gpu", algo), "activation": activation, "hidden": (64, 32)}
+    env = brax_reference.brax_env("empty")
+    kwargs = getattr(brax_reference, f"{algo}_kwargs")(values, env)
+    networks = kwargs["network_factory"](env.observation_size, env.action_size)
+    params = networks.policy_network.init(jax.random.PRNGKey(0))
+    obs = jnp.ones((1, env.observation_size))
+    ours = jax.nn.relu if activation == "relu" else jax.nn.swish
+    kernels = [params["params"][f"hidden_{i}"]["kernel"] for i in range(3)]
+    biases = [params["params"][f"hidden_{i}"]["bias"] for i in range(3)]
+    x = obs
+    for i, (w, b) in enumerate(zip(kernels, biases, strict=True)):
+        x = x @ w + b
+        if i < 2:
+            x = ours(x)
+    np.testing.assert_allclose(networks.policy_network.apply(None, params, obs), x, rtol=1e-5)

@@ -250,6 +250,7 @@ def run_cli(*argv, cwd):
         ),
         (["--algo", "qlearning", "--learning-rate", "-1"], "learning_rate must be > 0, got -1.0"),
         (["--algo", "qlearning", "--eps-end", "1.5"], "eps_end must be in [0, 1], got 1.5"),
+        (["--activation", "gelu"], "unknown activation 'gelu'; choose one of relu, swish"),
     ],
 )
 def test_bad_input_one_line_error(tmp_path, argv, message):
