@@ -94,6 +94,8 @@ def make_algorithm(algo: str, values: dict, env, shards: Shards = ONE_DEVICE) ->
 # gpu   : throughput on one GPU: many envs, big batches. Not yet tuned by a sweep: the values
 #         follow Brax's and MuJoCo Playground's defaults for tasks of this size.
 # smoke : seconds on a CPU (tiny networks, 8 envs): for tests and for trying the pipeline.
+# Every network uses ReLU except PPO's in the cpu and gpu presets, which use swish (0.7):
+# over 3 seeds on the cpu preset it lifted PPO's success by 4 to 5 points (docs/baselines.md).
 _SHARED = {
     "smoke": dict(hidden=(32, 32), activation="relu", total_env_steps=960, total_episodes=None),
     "cpu": dict(hidden=(256, 256), activation="relu", total_env_steps=200_000, total_episodes=None),
@@ -196,6 +198,7 @@ _PPO = {
         ent_coef=0.005,
         max_grad_norm=0.5,
         clip_value=True,
+        activation="swish",
         total_env_steps=1_000_000,
     ),
     "paper": dict(
@@ -224,6 +227,7 @@ _PPO = {
         ent_coef=0.005,
         max_grad_norm=0.5,
         clip_value=True,
+        activation="swish",
         total_env_steps=50_000_000,
     ),
 }

@@ -7,6 +7,7 @@ import pytest
 
 import envs
 from adasac_jax import losses
+from adasac_jax.algorithms import algorithm_config, preset_values
 from adasac_jax.dqn import DQNConfig, DQNHyperparams, epsilon, make_dqn
 from adasac_jax.networks import (
     QNetwork,
@@ -214,3 +215,13 @@ def test_networks_use_the_named_activation(activation):
         x = x @ layer["kernel"] + layer["bias"]
         x = act[activation](x) if i < 2 else x[..., 0]
     np.testing.assert_allclose(net.apply({"params": params}, obs), x, rtol=1e-5, atol=1e-6)
+
+
+def test_ppo_presets_use_swish_and_older_runs_stay_relu():
+    """The cpu and gpu presets train PPO with swish (0.7); a config saved before the field
+    existed has no activation and must rebuild the ReLU network it was trained with."""
+    for preset in ("cpu", "gpu"):
+        assert algorithm_config("ppo", preset_values(preset, "ppo")).activation == "swish"
+        assert algorithm_config("sac", preset_values(preset, "sac")).activation == "relu"
+    saved = {k: v for k, v in preset_values("cpu", "ppo").items() if k != "activation"}
+    assert algorithm_config("ppo", saved).activation == "relu"
