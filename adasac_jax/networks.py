@@ -12,7 +12,7 @@ LOG_STD_MIN = -5.0
 LOG_STD_MAX = 2.0
 
 ACTIVATIONS = {"relu": nn.relu, "swish": nn.swish, "tanh": nn.tanh, "elu": nn.elu}
-"""Hidden-layer activations by name (swish is SiLU, x * sigmoid(x), brax's default)."""
+"""Hidden-layer activations by name (swish is SiLU, x * sigmoid(x): Brax PPO's default)."""
 
 
 class MLP(nn.Module):

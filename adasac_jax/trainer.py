@@ -67,7 +67,7 @@ class TrainArgs:
     hidden: tuple[int, ...] | None = None
     """Hidden layer sizes of every network (the same torso for every algorithm)."""
     activation: str | None = None
-    """Hidden-layer activation of every network: relu, swish (SiLU, brax's default), tanh, elu."""
+    """Hidden-layer activation of every network: relu, swish (SiLU), tanh, elu."""
     gamma: float | None = None
     """Discount factor (the paper uses 0.95)."""
     batch_size: int | None = None
