@@ -94,8 +94,9 @@ def make_algorithm(algo: str, values: dict, env, shards: Shards = ONE_DEVICE) ->
 # gpu   : throughput on one GPU: many envs, big batches. Not yet tuned by a sweep: the values
 #         follow Brax's and MuJoCo Playground's defaults for tasks of this size.
 # smoke : seconds on a CPU (tiny networks, 8 envs): for tests and for trying the pipeline.
-# Every network uses ReLU except PPO's in the cpu and gpu presets, which use swish (0.7):
-# over 3 seeds on the cpu preset it lifted PPO's success by 4 to 5 points (docs/baselines.md).
+# Every network uses ReLU except in PPO's cpu and gpu presets and the SAC family's cpu preset,
+# which use swish (0.7): on the cpu preset it lifted PPO's success by 4 to 5 points over 3
+# seeds (docs/baselines.md) and improved SAC's by 1.4 to 4.4 over 4 (docs/benchmarks.md).
 _SHARED = {
     "smoke": dict(hidden=(32, 32), activation="relu", total_env_steps=960, total_episodes=None),
     "cpu": dict(hidden=(256, 256), activation="relu", total_env_steps=200_000, total_episodes=None),
@@ -139,6 +140,7 @@ _SAC = {
         tau=0.005,
         init_alpha=0.2,
         learn_alpha=True,
+        activation="swish",
     ),
     "paper": dict(
         num_envs=4,

@@ -217,11 +217,14 @@ def test_networks_use_the_named_activation(activation):
     np.testing.assert_allclose(net.apply({"params": params}, obs), x, rtol=1e-5, atol=1e-6)
 
 
-def test_ppo_presets_use_swish_and_older_runs_stay_relu():
-    """The cpu and gpu presets train PPO with swish (0.7); a config saved before the field
-    existed has no activation and must rebuild the ReLU network it was trained with."""
-    for preset in ("cpu", "gpu"):
-        assert algorithm_config("ppo", preset_values(preset, "ppo")).activation == "swish"
-        assert algorithm_config("sac", preset_values(preset, "sac")).activation == "relu"
-    saved = {k: v for k, v in preset_values("cpu", "ppo").items() if k != "activation"}
-    assert algorithm_config("ppo", saved).activation == "relu"
+def test_swish_presets_and_older_runs_stay_relu():
+    """0.7 trains PPO (cpu, gpu) and the SAC family (cpu) with swish; a config saved before the
+    field existed has no activation and must rebuild the ReLU network it was trained with."""
+    swish = {("cpu", "ppo"), ("gpu", "ppo"), ("cpu", "sac"), ("cpu", "improved_sac")}
+    for preset in ("smoke", "cpu", "paper", "gpu"):
+        for algo in ("ppo", "sac", "improved_sac", "qlearning"):
+            expected = "swish" if (preset, algo) in swish else "relu"
+            assert algorithm_config(algo, preset_values(preset, algo)).activation == expected
+    for algo in ("ppo", "improved_sac"):
+        saved = {k: v for k, v in preset_values("cpu", algo).items() if k != "activation"}
+        assert algorithm_config(algo, saved).activation == "relu"
