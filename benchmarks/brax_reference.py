@@ -77,6 +77,26 @@ def brax_env(scene: str, **overrides) -> FloatDone:
     return FloatDone(RestartsInfo(envs.make(scene, **overrides)))
 
 
+class _Recording(dict):
+    """A dict that remembers which keys were read."""
+
+    def __init__(self, values):
+        super().__init__(values)
+        self.read = set()
+
+    def __getitem__(self, key):
+        self.read.add(key)
+        return super().__getitem__(key)
+
+
+def fields_taken(which: str, cfg: dict, env) -> set:
+    """The preset fields that `sac_kwargs` or `ppo_kwargs` pass on to Brax's trainer; any other
+    value set for a comparison would change our run and not Brax's."""
+    recording = _Recording(cfg)
+    {"sac": sac_kwargs, "ppo": ppo_kwargs}[which](recording, env)
+    return recording.read
+
+
 def sac_kwargs(cfg: dict, env) -> dict:
     """brax.training.agents.sac.train arguments from our SAC preset fields."""
     from brax.training.agents.sac import networks as sac_networks

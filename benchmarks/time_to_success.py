@@ -47,17 +47,7 @@ def ours(algo: str, seed: int, args) -> dict:
     trainer._compiled.cache_clear()
     trainer._EXECUTABLES.clear()  # every run compiles (or reads the persistent cache) anew
     start = time.perf_counter()
-    cfg = trainer.resolve(
-        trainer.TrainArgs(
-            algo=algo,
-            scene=args.scene,
-            preset=args.preset,
-            seed=seed,
-            total_env_steps=10**12,
-            progress=False,
-            **args.set,
-        )  # fmt: skip
-    )
+    cfg = trainer.resolve(train_args(algo, seed, args))
     algo_fns, init, prefill, iterate = trainer.compiled_program(cfg)
     scene = trainer.scene_config(cfg)
     evaluator = jax.jit(
@@ -98,6 +88,34 @@ def ours(algo: str, seed: int, args) -> dict:
                 break
         state, _ = iterate(state)
     return row(f"ours: {algo}", seed, compile_s, evals, args)
+
+
+def train_args(algo: str, seed: int, args) -> trainer.TrainArgs:
+    """train.py's arguments for one of our runs: the preset, the scene and the `--set` values."""
+    return trainer.TrainArgs(
+        algo=algo, scene=args.scene, preset=args.preset, seed=seed,
+        total_env_steps=10**12, progress=False, **args.set,
+    )  # fmt: skip
+
+
+def check_settings(args) -> None:
+    """Every run's values validated as train.py would before any runs, Brax's too: Brax's
+    trainers take our SAC's and PPO's values and would fail late, or not at all, on a bad one,
+    and a value the harness does not pass to Brax would compare unlike settings."""
+    for algo in [*args.algos, *args.brax]:
+        try:
+            trainer.resolve(train_args(algo, 0, args))
+        except ValueError as error:
+            raise SystemExit(f"{algo}: {error}") from None
+    for which in args.brax:
+        import brax_reference
+
+        env = brax_reference.brax_env(args.scene)
+        taken = brax_reference.fields_taken(which, preset_values(args.preset, which), env)
+        for key in args.set:
+            if key not in taken and key not in trainer.SCENE_FIELDS:
+                raise SystemExit(f"--set {key}: Brax's {which.upper()} has no counterpart; "
+                                 "run ours alone to vary it")  # fmt: skip
 
 
 def brax_run(which: str, seed: int, args) -> dict:
@@ -209,6 +227,7 @@ def main() -> None:
                         "(e.g. grad_updates_per_step=16 num_envs=1024)")  # fmt: skip
     args = parser.parse_args()
     args.set = overrides(args.set)
+    check_settings(args)
     device = jax.devices()[0]
     print(f"device: {device.platform} {device.device_kind}, host: "
           f"{platform.processor() or platform.machine()}, jax {jax.__version__}, "

@@ -1,0 +1,45 @@
+"""benchmarks/time_to_success.py checks its `--set` values before any trainer runs."""
+
+import argparse
+import pathlib
+import re
+import sys
+
+import pytest
+
+sys.path.insert(0, str(pathlib.Path(__file__).parents[1] / "benchmarks"))
+import time_to_success  # noqa: E402
+
+
+def settings(algos, brax, pairs):
+    return argparse.Namespace(
+        algos=algos, brax=brax, scene="dynamic", preset="gpu",
+        set=time_to_success.overrides(pairs),
+    )  # fmt: skip
+
+
+@pytest.mark.parametrize(
+    ("algos", "brax", "pairs", "message"),
+    [
+        ([], ["ppo"], ["activation=gelu"], "ppo: unknown activation 'gelu'"),
+        ([], ["sac"], ["num_envs=-3"], "sac: num_envs must be positive, got -3"),
+        (["qlearning"], [], ["hidden=(0,64)"], "qlearning: hidden sizes must be positive"),
+        (["improved_sac"], ["ppo"], ["grad_updates_per_step=4"], "ppo: --grad-updates-per-step"),
+        (["sac"], ["sac"], ["actor_lr=1e-4"], "--set actor_lr: Brax's SAC has no counterpart"),
+        ([], ["ppo"], ["normalize_obs=False"], "--set normalize_obs: Brax's PPO has no"),
+    ],
+)
+def test_bad_settings_stop_before_any_run(algos, brax, pairs, message):
+    """A value Brax's trainer would take without complaint (an unknown activation was a
+    KeyError deep in the harness; a SAC-only field was ignored by Brax's PPO) stops the
+    benchmark with train.py's one-line error, naming the run it is bad for; so does one the
+    harness does not hand to Brax (Brax's SAC has one learning rate: ours's critic_lr)."""
+    with pytest.raises(SystemExit, match=re.escape(message)):
+        time_to_success.check_settings(settings(algos, brax, pairs))
+
+
+def test_good_settings_pass():
+    pairs = ["activation=swish", "num_envs=64", "lidar_frames=2"]
+    args = settings(["improved_sac", "sac"], ["sac", "ppo"], pairs)
+    time_to_success.check_settings(args)
+    assert args.set == {"activation": "swish", "num_envs": 64, "lidar_frames": 2}
