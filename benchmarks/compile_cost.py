@@ -17,7 +17,7 @@ import platform
 import time
 
 import jax
-from time_to_success import overrides
+from time_to_success import overrides, train_args
 
 import envs
 from adasac_jax import trainer
@@ -26,24 +26,11 @@ from adasac_jax.evaluation import make_evaluator
 
 def program_costs(algo: str, args) -> list[dict]:
     """One row per program: seconds to lower, seconds to compile, lines of StableHLO."""
-    cfg = trainer.resolve(
-        trainer.TrainArgs(
-            algo=algo,
-            scene=args.scene,
-            preset=args.preset,
-            total_env_steps=10**12,
-            progress=False,
-            **args.set,
-        )  # fmt: skip
-    )
+    cfg = trainer.resolve(train_args(algo, 0, args))
     algo_fns, init, prefill, iterate = trainer.compiled_program(cfg)
+    env = envs.NavEnv(trainer.scene_config(cfg))
     evaluator = jax.jit(
-        make_evaluator(
-            envs.NavEnv(trainer.scene_config(cfg)),
-            algo_fns.policy,
-            args.eval_episodes,
-            deterministic=True,
-        )  # fmt: skip
+        make_evaluator(env, algo_fns.policy, args.eval_episodes, deterministic=True)
     )
     key = jax.random.PRNGKey(0)
     state = jax.eval_shape(init, key)
