@@ -93,7 +93,7 @@ def fields_taken(which: str, cfg: dict, env) -> set:
     """The preset fields that `sac_kwargs` or `ppo_kwargs` pass on to Brax's trainer; any other
     value set for a comparison would change our run and not Brax's."""
     recording = _Recording(cfg)
-    {"sac": sac_kwargs, "ppo": ppo_kwargs}[which](recording, env)
+    TRAINER_KWARGS[which](recording, env)
     return recording.read
 
 
@@ -150,3 +150,7 @@ def ppo_kwargs(cfg: dict, env) -> dict:
             activation=ACTIVATIONS[cfg["activation"]],  # Brax's PPO would use swish
         ),
     )
+
+
+TRAINER_KWARGS = {"sac": sac_kwargs, "ppo": ppo_kwargs}
+"""Brax's trainer (`brax.training.agents.<name>.train`) -> its arguments from our preset."""

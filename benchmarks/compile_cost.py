@@ -19,18 +19,15 @@ import time
 import jax
 from time_to_success import overrides, train_args
 
-import envs
 from adasac_jax import trainer
-from adasac_jax.evaluation import make_evaluator
 
 
 def program_costs(algo: str, args) -> list[dict]:
     """One row per program: seconds to lower, seconds to compile, lines of StableHLO."""
     cfg = trainer.resolve(train_args(algo, 0, args))
     algo_fns, init, prefill, iterate = trainer.compiled_program(cfg)
-    env = envs.NavEnv(trainer.scene_config(cfg))
-    evaluator = jax.jit(
-        make_evaluator(env, algo_fns.policy, args.eval_episodes, deterministic=True)
+    evaluator = trainer._compiled_evaluator(  # train.py's final evaluation
+        algo_fns.policy, trainer.scene_config(cfg), args.eval_episodes, True
     )
     key = jax.random.PRNGKey(0)
     state = jax.eval_shape(init, key)

@@ -25,6 +25,7 @@ from __future__ import annotations
 import argparse
 import ast
 import dataclasses
+import importlib
 import math
 import platform
 import time
@@ -107,10 +108,12 @@ def check_settings(args) -> None:
             trainer.resolve(train_args(algo, 0, args))
         except ValueError as error:
             raise SystemExit(f"{algo}: {error}") from None
-    for which in args.brax:
-        import brax_reference
+    if not args.brax:
+        return
+    import brax_reference
 
-        env = brax_reference.brax_env(args.scene)
+    env = brax_reference.brax_env(args.scene)
+    for which in args.brax:
         taken = brax_reference.fields_taken(which, preset_values(args.preset, which), env)
         for key in args.set:
             if key not in taken and key not in trainer.SCENE_FIELDS:
@@ -122,18 +125,10 @@ def brax_run(which: str, seed: int, args) -> dict:
     import brax_reference
 
     brax_reference.restore_device_put_replicated()
-    if which == "sac":
-        from brax.training.agents.sac import train as brax_train
-
-        cfg = {**preset_values(args.preset, "sac"), **args.set}
-        env = brax_reference.brax_env(args.scene, **scene_overrides(args.set))
-        kwargs = brax_reference.sac_kwargs(cfg, env)
-    else:
-        from brax.training.agents.ppo import train as brax_train
-
-        cfg = {**preset_values(args.preset, "ppo"), **args.set}
-        env = brax_reference.brax_env(args.scene, **scene_overrides(args.set))
-        kwargs = brax_reference.ppo_kwargs(cfg, env)
+    brax_train = importlib.import_module(f"brax.training.agents.{which}.train")
+    cfg = {**preset_values(args.preset, which), **args.set}
+    env = brax_reference.brax_env(args.scene, **scene_overrides(args.set))
+    kwargs = brax_reference.TRAINER_KWARGS[which](cfg, env)
     budget_steps = args.brax_env_steps
     evals = []
     start = time.perf_counter()
