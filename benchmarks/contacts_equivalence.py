@@ -20,7 +20,6 @@ import jax
 import numpy as np
 
 import envs
-from envs.nav_env import chassis_clearance
 
 
 def rollout(
@@ -34,9 +33,7 @@ def rollout(
     actions = jax.random.uniform(key_actions, (steps, episodes, 2), minval=-1, maxval=1)
 
     def clearance(state):
-        return chassis_clearance(
-            env.mj_model, state.pipeline_state, ids.chassis_geom, ids.wall_geoms, ids.obstacle_geoms
-        )
+        return env.chassis_clearance(state.pipeline_state, state.info["obstacle_xy"])
 
     @jax.jit
     def run(keys, actions):

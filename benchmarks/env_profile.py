@@ -56,7 +56,7 @@ def profile(scene: str, batch: int, beams: int, steps: int, repeats: int) -> dic
         return d.replace(ctrl=jax.random.uniform(key, d.ctrl.shape, minval=-top, maxval=top))
 
     def ray_sum(d):
-        return jnp.sum(jax.vmap(env.lidar)(d))
+        return jnp.sum(jax.vmap(env.lidar)(d, state.info["obstacle_xy"]))
 
     pieces = {
         "auto-reset step": (lambda s, k: jax.vmap(wrapped.step)(s, random_action(k)), state),

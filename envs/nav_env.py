@@ -18,7 +18,12 @@ from mujoco import mjx
 from envs import reward as reward_lib
 from envs.config import SceneConfig
 from envs.layout import Layout, advance_movers, sample_layout
-from envs.scene import OBSTACLE_GROUP, build_model
+from envs.scene import (
+    OBSTACLE_GROUP,
+    build_model,
+    build_obstacle_model,
+    build_physics_model,
+)
 
 LIDAR_GEOMGROUP = tuple(int(g == OBSTACLE_GROUP) for g in range(6))
 
@@ -52,12 +57,16 @@ def cast_lidar(
 
 
 def chassis_clearance(
-    m: mujoco.MjModel, d: mjx.Data, chassis: int, planes: np.ndarray, capsules: np.ndarray
+    centre: jax.Array,
+    radius: float,
+    m: mujoco.MjModel,
+    d: mjx.Data,
+    planes: np.ndarray,
+    capsules: np.ndarray,
 ) -> jax.Array:
-    """Signed distances from the chassis sphere to the `planes` (walls) and `capsules`
-    (obstacles), as MuJoCo's sphere-plane and sphere-capsule contacts measure them (negative:
-    overlapping), read from the geom poses in `d`."""
-    centre, radius = d.geom_xpos[chassis], float(m.geom_size[chassis, 0])
+    """Signed distances from the chassis sphere (`centre`, `radius`) to the `planes` (walls) and
+    `capsules` (obstacles) of model `m`, as MuJoCo's sphere-plane and sphere-capsule contacts
+    measure them (negative: overlapping), read from the geom poses in `d`."""
     normal = d.geom_xmat[planes][:, :, 2]
     to_planes = jnp.sum(normal * (centre - d.geom_xpos[planes]), axis=-1) - radius
     axis, mid = d.geom_xmat[capsules][:, :, 2], d.geom_xpos[capsules]
@@ -73,9 +82,19 @@ class NavEnv(brax_base.Env):
 
     def __init__(self, cfg: SceneConfig):
         self.cfg = cfg.validate()
-        self.mj_model, self.ids = build_model(cfg)
+        self.mj_model, self.ids = build_physics_model(cfg)
+        """The model `pipeline_state` belongs to: the robot on the floor, unless the chassis's
+        obstacle contacts are on (then the whole scene). Obstacles and goal live in `info`."""
         self.mjx_model = mjx.put_model(self.mj_model)
         self._data0 = mjx.make_data(self.mjx_model)
+        self.scene_model, self.scene_ids = build_model(cfg)
+        """The whole scene (robot, walls, obstacles, goal marker), for `scene_data`."""
+        self.obstacle_model, self.obstacle_ids = build_obstacle_model(cfg)
+        """Walls and obstacles alone: what the lidar casts against and the chassis can touch."""
+        self._obstacle_mjx = mjx.put_model(self.obstacle_model)
+        posed = mujoco.MjData(self.obstacle_model)
+        mujoco.mj_kinematics(self.obstacle_model, posed)  # the walls' poses, once
+        self._obstacle_data0 = mjx.put_data(self.obstacle_model, posed)
         self._beam_angles = jnp.asarray(
             np.arange(cfg.num_lidar_beams) * 2 * np.pi / cfg.num_lidar_beams, dtype=jnp.float32
         )
@@ -116,13 +135,15 @@ class NavEnv(brax_base.Env):
         qpos = jnp.asarray(self.mj_model.qpos0, jnp.float32)
         root = self.ids.root_qpos
         qpos = qpos.at[root : root + 2].set(layout.start_xy).at[root + 3 : root + 7].set(quat)
-        mocap = self._data0.mocap_pos.at[self.ids.obstacle_mocap, :2].set(layout.obstacle_xy)
-        mocap = mocap.at[self.ids.goal_mocap, :2].set(layout.goal_xy)
-        data = self._data0.replace(qpos=qpos, mocap_pos=mocap)
+        data = self._with_obstacles(self._data0.replace(qpos=qpos), layout.obstacle_xy)
+        if self.ids.goal_mocap >= 0:
+            data = data.replace(
+                mocap_pos=data.mocap_pos.at[self.ids.goal_mocap, :2].set(layout.goal_xy)
+            )
         data = mjx.kinematics(self.mjx_model, data)
 
         zero_action = jnp.zeros(2)
-        obs, sensed = self._observe(data, layout.goal_xy, zero_action, k_noise)
+        obs, sensed = self._observe(data, layout.obstacle_xy, layout.goal_xy, zero_action, k_noise)
         beams = self.cfg.num_lidar_beams  # no scans before the first: it stands for them
         obs = jnp.concatenate([obs, jnp.tile(obs[:beams], self.cfg.lidar_frames - 1)])
         d_goal = sensed["distance_to_goal"]
@@ -130,6 +151,7 @@ class NavEnv(brax_base.Env):
             "rng": rng,
             "step": jnp.zeros((), jnp.int32),
             "goal_xy": layout.goal_xy,
+            "obstacle_xy": layout.obstacle_xy,
             "obstacle_vel": layout.obstacle_vel,
             "prev_action": zero_action,
             "goal_distance": d_goal,
@@ -158,26 +180,23 @@ class NavEnv(brax_base.Env):
         ids = self.ids
 
         xy, vel = advance_movers(
-            data.mocap_pos[ids.obstacle_mocap, :2],
+            info["obstacle_xy"],
             info["obstacle_vel"],
             self._obstacle_radius,
             cfg.arena_half_size,
             cfg.control_dt,
         )
-        data = data.replace(
-            mocap_pos=data.mocap_pos.at[ids.obstacle_mocap, :2].set(xy),
-            ctrl=self.wheel_speeds(action),
-        )
+        data = self._with_obstacles(data.replace(ctrl=self.wheel_speeds(action)), xy)
 
         def substep(_, carry):
             data, hit = carry
             data = mjx.step(self.mjx_model, data)
-            return data, hit | self._chassis_touches_obstacle(data)
+            return data, hit | jnp.any(self.chassis_clearance(data, xy) < 0)
 
         data, collision = jax.lax.fori_loop(0, cfg.n_substeps, substep, (data, jnp.zeros((), bool)))
 
         rng, k_noise = jax.random.split(info["rng"])
-        obs, sensed = self._observe(data, info["goal_xy"], action, k_noise)
+        obs, sensed = self._observe(data, xy, info["goal_xy"], action, k_noise)
         obs = self._with_history(obs, state.obs)
         d_cur = sensed["distance_to_goal"]
         success = (d_cur < cfg.goal_radius) & ~collision
@@ -215,6 +234,7 @@ class NavEnv(brax_base.Env):
             **info,
             "rng": rng,
             "step": step,
+            "obstacle_xy": xy,
             "obstacle_vel": vel,
             "prev_action": action,
             "goal_distance": d_cur,
@@ -255,23 +275,58 @@ class NavEnv(brax_base.Env):
         root = self.ids.root_qpos
         return data.qpos[root : root + 2], yaw_of(data.qpos[root + 3 : root + 7])
 
-    def lidar(self, data: mjx.Data) -> jax.Array:
-        """Noise-free ranges of all beams, in metres."""
+    def obstacle_data(self, obstacle_xy: jax.Array) -> mjx.Data:
+        """`obstacle_model`'s data with the obstacles standing at `obstacle_xy` (only the geom
+        poses that the lidar and the collision check read are set)."""
+        d = self._obstacle_data0
+        geoms = self.obstacle_ids.obstacle_geoms
+        return d.replace(geom_xpos=d.geom_xpos.at[geoms, :2].set(obstacle_xy))
+
+    def lidar(self, data: mjx.Data, obstacle_xy: jax.Array) -> jax.Array:
+        """Noise-free ranges of all beams, in metres, from the robot in `data` among the
+        obstacles at `obstacle_xy`."""
         site = self.ids.lidar_site
         return cast_lidar(
-            self.mjx_model,
-            data,
+            self._obstacle_mjx,
+            self.obstacle_data(obstacle_xy),
             data.site_xpos[site],
             data.site_xmat[site],
             self._beam_angles,
             self.cfg.lidar_range,
         )
 
-    def _chassis_touches_obstacle(self, data: mjx.Data) -> jax.Array:
-        clearance = chassis_clearance(
-            self.mj_model, data, self.ids.chassis_geom, self.ids.wall_geoms, self.ids.obstacle_geoms
+    def chassis_clearance(self, data: mjx.Data, obstacle_xy: jax.Array) -> jax.Array:
+        """Signed distances of the chassis sphere in `data` to the walls, then to the obstacles
+        at `obstacle_xy` (negative: a collision)."""
+        chassis = self.ids.chassis_geom
+        return chassis_clearance(
+            data.geom_xpos[chassis],
+            float(self.mj_model.geom_size[chassis, 0]),
+            self.obstacle_model,
+            self.obstacle_data(obstacle_xy),
+            self.obstacle_ids.wall_geoms,
+            self.obstacle_ids.obstacle_geoms,
         )
-        return jnp.any(clearance < 0)
+
+    def scene_data(self, state: State) -> mujoco.MjData:
+        """The whole scene at the unbatched `state` as MuJoCo data of `scene_model`, poses
+        computed: for rendering and for checks against MuJoCo itself."""
+        m, ids = self.scene_model, self.scene_ids
+        physics = jax.device_get(state.pipeline_state)
+        d = mujoco.MjData(m)
+        d.qpos[:], d.qvel[:] = physics.qpos, physics.qvel
+        d.mocap_pos[ids.obstacle_mocap, :2] = np.asarray(state.info["obstacle_xy"])
+        d.mocap_pos[ids.goal_mocap, :2] = np.asarray(state.info["goal_xy"])
+        mujoco.mj_kinematics(m, d)
+        return d
+
+    def _with_obstacles(self, data: mjx.Data, obstacle_xy: jax.Array) -> mjx.Data:
+        """`data` with its obstacle bodies at `obstacle_xy`, where the physics model has them
+        (obstacle contacts on)."""
+        if not self.ids.obstacle_mocap.size:
+            return data
+        mocap = data.mocap_pos.at[self.ids.obstacle_mocap, :2].set(obstacle_xy)
+        return data.replace(mocap_pos=mocap)
 
     def _with_history(self, obs: jax.Array, prev_obs: jax.Array) -> jax.Array:
         """`obs` (one scan) followed by the `lidar_frames - 1` latest scans of `prev_obs`: its
@@ -284,9 +339,11 @@ class NavEnv(brax_base.Env):
         older = prev_obs[single : single + (frames - 2) * beams]
         return jnp.concatenate([obs, prev_obs[:beams], older])
 
-    def _observe(self, data, goal_xy, action, key) -> tuple[jax.Array, dict[str, jax.Array]]:
+    def _observe(
+        self, data, obstacle_xy, goal_xy, action, key
+    ) -> tuple[jax.Array, dict[str, jax.Array]]:
         cfg = self.cfg
-        ranges = self.lidar(data)
+        ranges = self.lidar(data, obstacle_xy)
         noisy = ranges
         if cfg.lidar_noise_std > 0:
             noise = cfg.lidar_noise_std * jax.random.normal(key, ranges.shape)

@@ -15,7 +15,8 @@ from collections.abc import Callable, Sequence
 import jax
 import mujoco
 import numpy as np
-from mujoco import mjx
+
+from envs.nav_env import State
 
 
 def top_camera(env, elevation: float = -70.0) -> mujoco.MjvCamera:
@@ -30,42 +31,36 @@ def top_camera(env, elevation: float = -70.0) -> mujoco.MjvCamera:
 
 
 def render_states(
-    env, datas: Sequence[mjx.Data], width: int = 320, height: int = 320, camera=None
+    env, states: Sequence[State], width: int = 320, height: int = 320, camera=None
 ) -> np.ndarray:
-    """RGB frames (T, height, width, 3) uint8 of unbatched MJX states of `env`."""
-    model = env.mj_model
-    data = mujoco.MjData(model)
+    """RGB frames (T, height, width, 3) uint8 of unbatched env states of `env`."""
     camera = top_camera(env) if camera is None else camera
     option = mujoco.MjvOption()
     option.geomgroup[:] = 1  # the goal marker is in group 3, hidden by default
     frames = []
-    with mujoco.Renderer(model, height=height, width=width) as renderer:
-        for d in datas:
-            mjx.get_data_into(data, model, jax.device_get(d))
-            mujoco.mj_kinematics(model, data)
-            renderer.update_scene(data, camera=camera, scene_option=option)
+    with mujoco.Renderer(env.scene_model, height=height, width=width) as renderer:
+        for state in states:
+            renderer.update_scene(env.scene_data(state), camera=camera, scene_option=option)
             frames.append(renderer.render().copy())
     return np.stack(frames)
 
 
 def episode_states(
     env, policy: Callable, params, key: jax.Array, max_steps: int | None = None
-) -> list[mjx.Data]:
-    """MJX states of one episode of `policy` (deterministic) from a fresh layout of `env` (the
+) -> list[State]:
+    """Env states of one episode of `policy` (deterministic) from a fresh layout of `env` (the
     raw env, no auto-reset), from the reset to the step that ends it."""
     max_steps = env.cfg.episode_length if max_steps is None else max_steps
     k_reset, key = jax.random.split(key)
     reset, step = jax.jit(env.reset), jax.jit(env.step)
     act = jax.jit(lambda p, obs, k: policy(p, obs[None], k, True)[0])
-    state = reset(k_reset)
-    datas = [state.pipeline_state]
+    states = [reset(k_reset)]
     for _ in range(max_steps):
         key, sub = jax.random.split(key)
-        state = step(state, act(params, state.obs, sub))
-        datas.append(state.pipeline_state)
-        if bool(state.done):
+        states.append(step(states[-1], act(params, states[-1].obs, sub)))
+        if bool(states[-1].done):
             break
-    return datas
+    return states
 
 
 def render_episode(env, policy: Callable, params, key: jax.Array, **kwargs) -> np.ndarray:
@@ -116,7 +111,7 @@ def main() -> None:
     if args.out.endswith(".png"):
         import imageio.v3 as iio
 
-        frames = render_states(env, [env.reset(key).pipeline_state], args.size, args.size)
+        frames = render_states(env, [env.reset(key)], args.size, args.size)
         iio.imwrite(args.out, frames[0])
     else:
         frames = render_episode(env, random_policy, None, key, width=args.size, height=args.size)

@@ -9,7 +9,7 @@ from mujoco import mjx
 
 import envs
 from envs.layout import Layout, passage_width, sample_layout
-from envs.nav_env import LIDAR_GEOMGROUP, chassis_clearance
+from envs.nav_env import LIDAR_GEOMGROUP
 from envs.scene import build_model
 
 
@@ -76,12 +76,15 @@ def test_lidar_matches_mj_ray_and_geometry(env, jit_reset_to):
         cfg, start=(-0.5, 0.3), yaw=0.0, obstacles={0: (0.5, 0.3), 1: (-0.5, -1.0)}
     )
     state = jit_reset_to(jax.random.key(0), layout)
-    ranges = np.asarray(env.lidar(state.pipeline_state))
+    ranges = np.asarray(env.lidar(state.pipeline_state, state.info["obstacle_xy"]))
+    scan = state.obs[: cfg.num_lidar_beams] * cfg.lidar_range
+    np.testing.assert_allclose(scan, ranges, atol=1e-5)
 
-    m = env.mj_model
-    d = mjx.get_data(m, state.pipeline_state)
-    origin = d.site_xpos[env.ids.lidar_site].copy()
-    rot = d.site_xmat[env.ids.lidar_site].reshape(3, 3)
+    # C MuJoCo's rays in the whole scene (robot, floor, walls, obstacles, goal marker)
+    m = env.scene_model
+    d = env.scene_data(state)
+    origin = d.site_xpos[env.scene_ids.lidar_site].copy()
+    rot = d.site_xmat[env.scene_ids.lidar_site].reshape(3, 3)
     group = np.array(LIDAR_GEOMGROUP, np.uint8)
     expected = []
     for a in np.arange(cfg.num_lidar_beams) * 2 * np.pi / cfg.num_lidar_beams:
@@ -150,6 +153,31 @@ def test_wall_collision_terminates(env, jit_step, jit_reset_to):
     assert ends and float(states[ends[0]].metrics["collision"]) == 1.0
 
 
+def test_physics_steps_the_robot_alone_like_the_whole_scene(env, jit_step, jit_reset_to):
+    """With obstacle contacts off the env steps a model of the robot on the floor alone (walls
+    and obstacles live outside the physics); the whole scene's model, stepped from the same
+    state with the same wheel commands, moves the robot the same way."""
+    cfg = env.cfg
+    assert (env.mj_model.nbody, env.mj_model.nmocap) == (4, 0)  # world, chassis, two wheels
+    assert env.scene_model.nbody == 4 + cfg.num_obstacles + 1
+    layout = make_layout(cfg, start=(-1.0, 0.2), yaw=0.3, obstacles={0: (0.8, 0.8)})
+    state = jit_reset_to(jax.random.key(8), layout)
+    scene = mjx.put_model(env.scene_model)
+
+    @jax.jit
+    def step_scene(d, action):
+        d = d.replace(ctrl=env.wheel_speeds(jnp.clip(action, -1, 1)))
+        return jax.lax.fori_loop(0, cfg.n_substeps, lambda _, d: mjx.step(scene, d), d)
+
+    d = mjx.put_data(env.scene_model, env.scene_data(state))
+    actions = jax.random.uniform(jax.random.key(9), (20, 2), minval=-1.0, maxval=1.0)
+    for action in actions:
+        state, d = jit_step(state, action), step_scene(d, action)
+        np.testing.assert_allclose(state.pipeline_state.qpos, d.qpos, atol=1e-4)
+        np.testing.assert_allclose(state.pipeline_state.qvel, d.qvel, atol=1e-3)
+    assert np.linalg.norm(np.asarray(d.qpos[:2]) - layout.start_xy) > 0.05  # it really moved
+
+
 def test_collision_distances_equal_mujocos_contacts():
     """chassis_clearance gives the distances MJX's sphere-plane and sphere-capsule contacts
     measure (where those contacts exist, obstacle_contacts on), at random poses among random
@@ -161,7 +189,8 @@ def test_collision_distances_equal_mujocos_contacts():
 
     def distances(key):
         k_layout, k_pose = jax.random.split(key)
-        data = on.reset_to(k_layout, sample_layout(k_layout, cfg)).pipeline_state
+        layout = sample_layout(k_layout, cfg)
+        data = on.reset_to(k_layout, layout).pipeline_state
         pose = jax.random.uniform(k_pose, (3,), minval=-1.0, maxval=1.0)
         quat = jnp.array([jnp.cos(pose[2] * jnp.pi), 0, 0, jnp.sin(pose[2] * jnp.pi)])
         qpos = data.qpos.at[:2].set(pose[:2] * cfg.arena_half_size).at[3:7].set(quat)
@@ -172,14 +201,17 @@ def test_collision_distances_equal_mujocos_contacts():
         walls_then_capsules = np.concatenate([on.ids.wall_geoms, on.ids.obstacle_geoms])
         match = involved[None] & (other[None] == walls_then_capsules[:, None])
         mujocos = jnp.sum(jnp.where(match, contact.dist[None], 0.0), axis=1)
-        ours = chassis_clearance(
-            on.mj_model, data, chassis, on.ids.wall_geoms, on.ids.obstacle_geoms
-        )
-        return ours, mujocos, match.sum(1)
+        ours = on.chassis_clearance(data, layout.obstacle_xy)
+        # the default env reads the chassis from the robot-only model: the same distances
+        robot = off.reset_to(k_layout, layout).pipeline_state
+        robot = mjx.kinematics(off.mjx_model, robot.replace(qpos=qpos))
+        return ours, mujocos, match.sum(1), off.chassis_clearance(robot, layout.obstacle_xy)
 
-    ours, mujocos, pairs = jax.jit(jax.vmap(distances))(jax.random.split(jax.random.key(7), 256))
+    keys = jax.random.split(jax.random.key(7), 256)
+    ours, mujocos, pairs, robot_only = jax.jit(jax.vmap(distances))(keys)
     assert np.all(np.asarray(pairs) == 1)  # one contact per wall and obstacle, none missed
     np.testing.assert_allclose(ours, mujocos, atol=1e-5)
+    np.testing.assert_allclose(robot_only, ours, atol=1e-5)
     assert 0 < np.mean(np.asarray(ours).min(-1) < 0) < 0.9  # both kinds of pose were drawn
     assert mjx.make_data(off.mjx_model)._impl.contact.dist.shape == (3,)
     assert mjx.make_data(on.mjx_model)._impl.contact.dist.shape == (3 + len(pairs[0]),)

@@ -12,8 +12,8 @@ import sys, jax, numpy as np, imageio.v3 as iio
 import envs
 from envs import render
 env = envs.make("empty")
-datas = render.episode_states(env, render.random_policy, None, jax.random.PRNGKey(0), max_steps=3)
-frames = render.render_states(env, datas, width=96, height=64)
+states = render.episode_states(env, render.random_policy, None, jax.random.PRNGKey(0), max_steps=3)
+frames = render.render_states(env, states, width=96, height=64)
 render.write_video(frames, sys.argv[1], fps=10)
 np.save(sys.argv[1] + ".npy", frames)
 """
