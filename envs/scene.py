@@ -1,4 +1,6 @@
-"""Builds the MuJoCo model of a scene: the robot MJCF plus walls, obstacles and goal marker."""
+"""Builds the MuJoCo models of a scene: the whole scene (the robot MJCF plus walls, obstacles
+and goal marker), the robot alone that the physics steps, the walls and obstacles alone that
+the lidar sees."""
 
 from __future__ import annotations
 
