@@ -12,6 +12,7 @@ from adasac_jax.buffer import Transition, buffer_add
 from adasac_jax.normalizer import stats_update
 from adasac_jax.parallel import ONE_DEVICE, Shards
 from adasac_jax.rollout import step_statistics
+from envs.wrappers import batch_step
 
 
 def make_collector(
@@ -24,7 +25,7 @@ def make_collector(
     counters. `state` has fields env_state, buffer, obs_stats and counters. `num_envs` counts
     every device's envs; `state.env_state` holds this device's.
     """
-    step_batch = jax.vmap(env.step)
+    step_batch = batch_step(env)
 
     def collect(state, env_action, stored_action):
         env_state = state.env_state

@@ -35,6 +35,7 @@ from adasac_jax.networks import (
 from adasac_jax.normalizer import RunningStats, normalize, stats_init, stats_update
 from adasac_jax.parallel import ONE_DEVICE, Shards, keys_for
 from adasac_jax.rollout import Counters, all_finite, counters_init, step_statistics, summarise_steps
+from envs.wrappers import batch_step
 
 
 @dataclasses.dataclass(frozen=True)
@@ -145,7 +146,7 @@ def make_ppo(config: PPOConfig, env, shards: Shards = ONE_DEVICE) -> Algorithm:
         optax.clip_by_global_norm(cfg.max_grad_norm),
         optax.inject_hyperparams(optax.adam)(learning_rate=cfg.learning_rate),
     )
-    step_batch = jax.vmap(env.step)
+    step_batch = batch_step(env)
     batch_size = cfg.num_envs * cfg.steps_per_iteration
     minibatch_size = local_batch // cfg.num_minibatches
 

@@ -3,13 +3,17 @@
     python benchmarks/env_throughput.py                       # default scene, this device
     python benchmarks/env_throughput.py --batches 1024 16384 65536 --beams 24 64 360
     python benchmarks/env_throughput.py --obstacle-contacts off on  # the 0.4 change, same run
-    python benchmarks/env_throughput.py --auto-reset ours brax      # our env under Brax's wrappers
+    python benchmarks/env_throughput.py --auto-reset ours every-env brax  # resets: finished envs,
+                                                                          # every env, Brax's
 
 Random actions, auto-reset on, one jitted lax.scan of `--steps` batched steps per measurement
-(compile excluded, timed over `--repeats` calls after one warm-up). `--auto-reset brax` steps
-the same env inside Brax's training wrappers instead of ours (an episode counter, and an
-auto-reset that returns each env to its cached first state instead of drawing a new layout),
-as Brax's trainers do. Prints a Markdown table with the device named.
+(compile excluded, timed over `--repeats` calls after one warm-up). `--auto-reset ours` is
+`envs.AutoReset.step_batch`, what the trainers step: a new layout drawn for each finished env
+only; `every-env` is `jax.vmap(envs.AutoReset.step)`, which draws one for every env each step
+and keeps the finished envs' (the trainers' way before 0.9); `brax` steps the same env inside
+Brax's training wrappers (an episode counter, and an auto-reset that returns each env to its
+cached first state instead of drawing a new layout), as Brax's trainers do. Prints a Markdown
+table with the device named.
 """
 
 import argparse
@@ -34,7 +38,8 @@ def measure(
         reset, step = env.reset, env.step
     else:
         env = envs.AutoReset(envs.make(scene, **options))
-        reset, step = jax.vmap(env.reset), jax.vmap(env.step)
+        reset = jax.vmap(env.reset)
+        step = env.step_batch if auto_reset == "ours" else jax.vmap(env.step)
     state = jax.jit(reset)(keys)
 
     @jax.jit
@@ -65,9 +70,12 @@ def main() -> None:
     parser.add_argument("--obstacle-contacts", nargs="+", choices=["off", "on"], default=["off"],
                         help="simulate the chassis's contacts with walls and obstacles "
                         "(on: as before 0.4)")  # fmt: skip
-    parser.add_argument("--auto-reset", nargs="+", choices=["ours", "brax"], default=["ours"],
-                        help="ours: envs.AutoReset (a new layout per episode); brax: Brax's "
-                        "training wrappers (back to each env's first state)")  # fmt: skip
+    parser.add_argument("--auto-reset", nargs="+", choices=["ours", "every-env", "brax"],
+                        default=["ours"],
+                        help="ours: envs.AutoReset.step_batch (a new layout per episode, drawn "
+                        "for the finished envs only); every-env: vmap of AutoReset.step (drawn "
+                        "for every env, kept where one finished); brax: Brax's training "
+                        "wrappers (back to each env's first state)")  # fmt: skip
     args = parser.parse_args()
     device = jax.devices()[0]
     print(f"device: {device.platform} {device.device_kind} x{jax.device_count()}, host: "

@@ -8,7 +8,7 @@ runtime.avoid_cpu_hang()  # before JAX's CPU backend starts: batched MJX loops h
 
 from envs.config import RewardConfig, RobotConfig, SceneConfig  # noqa: E402
 from envs.nav_env import NavEnv, State  # noqa: E402
-from envs.wrappers import AutoReset  # noqa: E402
+from envs.wrappers import AutoReset, batch_step  # noqa: E402
 
 _SCENES = {
     "static": SceneConfig(name="static", num_pillars=6, num_movers=0),
@@ -43,6 +43,7 @@ __all__ = [
     "RobotConfig",
     "SceneConfig",
     "State",
+    "batch_step",
     "default_config",
     "make",
     "scene_names",
