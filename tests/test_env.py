@@ -285,7 +285,7 @@ def batched_dynamic():
     def rollout(state, key):
         def body(state, key):
             action = jax.random.uniform(key, (batch, 2), minval=-1, maxval=1)
-            nxt = jax.vmap(env.step)(state, action)
+            nxt = env.step_batch(state, action)  # as the trainers step
             return nxt, (nxt.reward, nxt.done, nxt.info["goal_xy"], nxt.obs, nxt.info["final_obs"])
 
         return jax.lax.scan(body, state, jax.random.split(key, 250))
@@ -318,6 +318,41 @@ def test_long_batched_rollout_finite_and_autoreset_draws_new_layouts(batched_dyn
     assert total_done >= 64 * 500 // 20
     z = np.asarray(state.pipeline_state.qpos[:, 2])
     assert np.all(np.abs(z - 0.033) < 0.02)  # upright on its wheels
+
+
+def test_batched_autoreset_equals_the_per_env_one():
+    """step_batch resets only the finished envs, a chunk of 8 at a time here: it must give the
+    states of vmap(step), which resets every env and keeps the finished envs' resets, on steps
+    that end no episode, fewer than a chunk and several chunks of them."""
+    env = envs.AutoReset(envs.make("dynamic", episode_length=15), reset_chunks=4)
+    batch = 32
+    state = jax.vmap(env.reset)(jax.random.split(jax.random.key(3), batch))
+    # staggered step counters: some envs time out on most steps, not all on the same one
+    offset = jax.random.randint(jax.random.key(4), (batch,), 0, 15)
+    offset = offset.at[:12].set(14)  # 12 envs time out together on the first step
+    state = state.replace(info={**state.info, "step": offset})
+    batched, per_env = jax.jit(env.step_batch), jax.jit(jax.vmap(env.step))
+    finished = []
+    a, b = state, state
+    for t in range(20):
+        action = jax.random.uniform(jax.random.key(10 + t), (batch, 2), minval=-1, maxval=1)
+        a, b = batched(a, action), per_env(b, action)
+        np.testing.assert_array_equal(np.asarray(a.done), np.asarray(b.done))
+        np.testing.assert_array_equal(np.asarray(a.truncated), np.asarray(b.truncated))
+        np.testing.assert_array_equal(
+            np.asarray(jax.random.key_data(a.info["rng"])),
+            np.asarray(jax.random.key_data(b.info["rng"])),
+        )
+        for x, y in zip(jax.tree.leaves(a), jax.tree.leaves(b), strict=True):
+            if jnp.issubdtype(x.dtype, jnp.floating):
+                np.testing.assert_allclose(np.asarray(x), np.asarray(y), atol=1e-4)
+            elif not jnp.issubdtype(x.dtype, jax.dtypes.prng_key):
+                np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
+        finished.append(int(a.done.sum()))
+    assert finished[0] > 8  # several chunks
+    assert any(0 < n <= 8 for n in finished) and 0 in finished, finished
+    with pytest.raises(ValueError, match="reset_chunks must be positive, got 0"):
+        envs.AutoReset(env.env, reset_chunks=0)
 
 
 def test_autoreset_state_steps_like_a_fully_consistent_one(env, jit_step):
