@@ -4,11 +4,13 @@
     python benchmarks/env_profile.py --batch 16384 --beams 24 360
 
 Each row is one jitted lax.scan of `--steps` batched calls of that piece (compile excluded),
-so the rows add up roughly to the full step: the auto-reset step = the env step + a reset;
-the env step = `n_substeps` physics steps + the lidar + rewards and observation. The physics
-step is split further into collision detection (`mjx.collision`) and the rest. The physics rows
-draw random wheel commands, as the env's random actions do; one row holds a constant command
-instead, to show how much earlier the batched solver then stops.
+so the rows add up roughly to the full step: the auto-reset step = the env step + the resets
+of the envs that finished (`AutoReset.step_batch`, as the trainers step; the row below it
+resets every env and keeps the finished envs' resets, the way before 0.9); the env step =
+`n_substeps` physics steps + the lidar + rewards and observation. The physics step is split
+further into collision detection (`mjx.collision`) and the rest. The physics rows draw random
+wheel commands, as the env's random actions do; one row holds a constant command instead, to
+show how much earlier the batched solver then stops.
 """
 
 import argparse
@@ -59,7 +61,11 @@ def profile(scene: str, batch: int, beams: int, steps: int, repeats: int) -> dic
         return jnp.sum(jax.vmap(env.lidar)(d, state.info["obstacle_xy"]))
 
     pieces = {
-        "auto-reset step": (lambda s, k: jax.vmap(wrapped.step)(s, random_action(k)), state),
+        "auto-reset step": (lambda s, k: wrapped.step_batch(s, random_action(k)), state),
+        "auto-reset step, every env reset": (
+            lambda s, k: jax.vmap(wrapped.step)(s, random_action(k)),
+            state,
+        ),
         "env step (no reset)": (lambda s, k: jax.vmap(env.step)(s, random_action(k)), raw),
         "reset (layout + kinematics + lidar)": (
             lambda s, k: jax.vmap(env.reset)(jax.random.split(k, batch)),
