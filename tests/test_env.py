@@ -278,31 +278,52 @@ def test_movers_move_and_bounce():
 
 @pytest.fixture(scope="module")
 def batched_dynamic():
-    env = envs.AutoReset(envs.make("dynamic", episode_length=20))
-    batch = 64
+    env = envs.AutoReset(envs.make("dynamic", episode_length=20), reset_chunks=8)
+    batch = 64  # chunks of 8 envs
 
     @jax.jit
     def rollout(state, key):
         def body(state, key):
             action = jax.random.uniform(key, (batch, 2), minval=-1, maxval=1)
             nxt = env.step_batch(state, action)  # as the trainers step
-            return nxt, (nxt.reward, nxt.done, nxt.info["goal_xy"], nxt.obs, nxt.info["final_obs"])
+            # the per-env way from the same state: a reset for every env, kept where one ended
+            ref = jax.vmap(env.step)(state, action)
+            pairs = [
+                (jax.random.key_data(a), jax.random.key_data(b))
+                if jnp.issubdtype(a.dtype, jax.dtypes.prng_key) else (a, b)
+                for a, b in zip(jax.tree.leaves(nxt), jax.tree.leaves(ref), strict=True)
+            ]  # fmt: skip
+            floats = [jnp.max(jnp.abs(a - b), initial=0.0) for a, b in pairs if a.dtype.kind == "f"]
+            exact = [jnp.all(a == b) for a, b in pairs if a.dtype.kind != "f"]
+            return nxt, (nxt.reward, nxt.done, nxt.info["goal_xy"], nxt.obs, nxt.info["final_obs"],
+                         jnp.max(jnp.stack(floats)), jnp.all(jnp.stack(exact)))  # fmt: skip
 
         return jax.lax.scan(body, state, jax.random.split(key, 250))
 
     state = jax.jit(jax.vmap(env.reset))(jax.random.split(jax.random.key(0), batch))
+    # staggered step counters, so that episodes end on most steps, a few at a time; 12 envs
+    # time out together on the first step (more than a chunk)
+    offset = jax.random.randint(jax.random.key(4), (batch,), 0, 15).at[:12].set(19)
+    state = state.replace(info={**state.info, "step": offset})
     return env, state, rollout
 
 
 def test_long_batched_rollout_finite_and_autoreset_draws_new_layouts(batched_dynamic):
+    """64 envs x 500 steps of AutoReset.step_batch, which resets only the finished envs (8 at a
+    time here): each step equals vmap(AutoReset.step) from the same state, which resets every
+    env and keeps the finished envs' resets, on steps that end no episode, fewer than a chunk and
+    several chunks of them; finished envs start new layouts; terminal observations are kept."""
     env, state, rollout = batched_dynamic
     goal0 = np.asarray(state.info["goal_xy"])
-    total_done = 0
-    for i in range(2):  # 64 envs x 500 steps
-        state, (reward, done, goal, obs, final_obs) = rollout(state, jax.random.key(i + 1))
+    total_done, finished = 0, []
+    for i in range(2):
+        out = rollout(state, jax.random.key(i + 1))
+        state, (reward, done, goal, obs, final_obs, float_gap, exact) = out
+        assert float(float_gap.max()) < 1e-4 and bool(exact.all())
         assert np.isfinite(np.asarray(reward)).all() and np.isfinite(np.asarray(obs)).all()
         total_done += int(done.sum())
         done = np.asarray(done)
+        finished += done.sum(axis=1).tolist()
         goal = np.asarray(goal)
         # the state returned on the step that ends an episode holds the next episode's layout:
         # a new goal, different from the one of the step before
@@ -316,43 +337,14 @@ def test_long_batched_rollout_finite_and_autoreset_draws_new_layouts(batched_dyn
         assert np.all(np.abs(obs[done] - final_obs[done]).max(-1) > 0)
         np.testing.assert_array_equal(obs[~done], final_obs[~done])
     assert total_done >= 64 * 500 // 20
+    assert finished[0] > 8 and 0 in finished and any(0 < n <= 8 for n in finished), finished
     z = np.asarray(state.pipeline_state.qpos[:, 2])
     assert np.all(np.abs(z - 0.033) < 0.02)  # upright on its wheels
 
 
-def test_batched_autoreset_equals_the_per_env_one():
-    """step_batch resets only the finished envs, a chunk of 8 at a time here: it must give the
-    states of vmap(step), which resets every env and keeps the finished envs' resets, on steps
-    that end no episode, fewer than a chunk and several chunks of them."""
-    env = envs.AutoReset(envs.make("dynamic", episode_length=15), reset_chunks=4)
-    batch = 32
-    state = jax.vmap(env.reset)(jax.random.split(jax.random.key(3), batch))
-    # staggered step counters: some envs time out on most steps, not all on the same one
-    offset = jax.random.randint(jax.random.key(4), (batch,), 0, 15)
-    offset = offset.at[:12].set(14)  # 12 envs time out together on the first step
-    state = state.replace(info={**state.info, "step": offset})
-    batched, per_env = jax.jit(env.step_batch), jax.jit(jax.vmap(env.step))
-    finished = []
-    a, b = state, state
-    for t in range(20):
-        action = jax.random.uniform(jax.random.key(10 + t), (batch, 2), minval=-1, maxval=1)
-        a, b = batched(a, action), per_env(b, action)
-        np.testing.assert_array_equal(np.asarray(a.done), np.asarray(b.done))
-        np.testing.assert_array_equal(np.asarray(a.truncated), np.asarray(b.truncated))
-        np.testing.assert_array_equal(
-            np.asarray(jax.random.key_data(a.info["rng"])),
-            np.asarray(jax.random.key_data(b.info["rng"])),
-        )
-        for x, y in zip(jax.tree.leaves(a), jax.tree.leaves(b), strict=True):
-            if jnp.issubdtype(x.dtype, jnp.floating):
-                np.testing.assert_allclose(np.asarray(x), np.asarray(y), atol=1e-4)
-            elif not jnp.issubdtype(x.dtype, jax.dtypes.prng_key):
-                np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
-        finished.append(int(a.done.sum()))
-    assert finished[0] > 8  # several chunks
-    assert any(0 < n <= 8 for n in finished) and 0 in finished, finished
+def test_autoreset_rejects_a_bad_chunk_count(env):
     with pytest.raises(ValueError, match="reset_chunks must be positive, got 0"):
-        envs.AutoReset(env.env, reset_chunks=0)
+        envs.AutoReset(env, reset_chunks=0)
 
 
 def test_autoreset_state_steps_like_a_fully_consistent_one(env, jit_step):
