@@ -10,12 +10,14 @@ from adasac_jax import runtime
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 
-# JAX is imported first, as in a notebook: `import envs` must still add the flag in time.
+# JAX is imported first, as in a notebook: `import envs` must still add the flag in time. The
+# physics steps the whole scene (obstacle contacts on): since 0.8 the default steps the robot
+# alone, and that program no longer hangs without the flag (checked, 2026-12-17).
 LOOPED_PHYSICS_AT_2048_ENVS = """
 import jax
 from mujoco import mjx
 import envs
-env = envs.make("dynamic")
+env = envs.make("dynamic", obstacle_contacts=True)
 data = jax.vmap(env.reset)(jax.random.split(jax.random.key(0), 2048)).pipeline_state
 physics = jax.vmap(lambda d: jax.lax.scan(lambda d, _: (mjx.step(env.mjx_model, d), None), d,
                                           length=1)[0])
