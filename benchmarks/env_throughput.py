@@ -5,6 +5,7 @@
     python benchmarks/env_throughput.py --obstacle-contacts off on  # the 0.4 change, same run
     python benchmarks/env_throughput.py --auto-reset ours every-env brax  # resets: finished envs,
                                                                           # every env, Brax's
+    python benchmarks/env_throughput.py --solver 4/4 4/8  # solver / line-search iterations
 
 Random actions, auto-reset on, one jitted lax.scan of `--steps` batched steps per measurement
 (compile excluded, timed over `--repeats` calls after one warm-up). `--auto-reset ours` is
@@ -12,25 +13,32 @@ Random actions, auto-reset on, one jitted lax.scan of `--steps` batched steps pe
 only; `every-env` is `jax.vmap(envs.AutoReset.step)`, which draws one for every env each step
 and keeps the finished envs' (the trainers' way before 0.9); `brax` steps the same env inside
 Brax's training wrappers (an episode counter, and an auto-reset that returns each env to its
-cached first state instead of drawing a new layout), as Brax's trainers do. Prints a Markdown
-table with the device named.
+cached first state instead of drawing a new layout), as Brax's trainers do. `--solver` takes
+ITERATIONS/LS_ITERATIONS pairs (SceneConfig.solver_iterations, solver_ls_iterations; the
+default is the config's). Prints a Markdown table with the device named.
 """
 
 import argparse
+import itertools
 import platform
 import time
 
 import brax_reference
 import jax
 from brax.envs.wrappers import training as brax_wrappers
+from substep_stability import solver_pair
 
 import envs
 
 
 def measure(
-    scene: str, batch: int, beams: int, steps: int, repeats: int, contacts: bool, auto_reset: str
-) -> tuple[float, float]:
-    options = dict(num_lidar_beams=beams, obstacle_contacts=contacts)
+    scene: str, batch: int, beams: int, steps: int, repeats: int, contacts: bool, auto_reset: str,
+    solver: tuple[int, int],
+) -> tuple[float, float]:  # fmt: skip
+    options = dict(
+        num_lidar_beams=beams, obstacle_contacts=contacts, solver_iterations=solver[0],
+        solver_ls_iterations=solver[1],
+    )  # fmt: skip
     keys = jax.random.split(jax.random.PRNGKey(0), batch)
     if auto_reset == "brax":  # batched inside (Brax's VmapWrapper)
         raw = brax_reference.brax_env(scene, **options)
@@ -76,23 +84,27 @@ def main() -> None:
                         "for the finished envs only); every-env: vmap of AutoReset.step (drawn "
                         "for every env, kept where one finished); brax: Brax's training "
                         "wrappers (back to each env's first state)")  # fmt: skip
+    default = envs.SceneConfig()
+    parser.add_argument("--solver", type=solver_pair, nargs="+",
+                        default=[(default.solver_iterations, default.solver_ls_iterations)],
+                        help="ITERATIONS/LS_ITERATIONS pairs")  # fmt: skip
     args = parser.parse_args()
     device = jax.devices()[0]
     print(f"device: {device.platform} {device.device_kind} x{jax.device_count()}, host: "
           f"{platform.processor() or platform.machine()}, jax {jax.__version__}, "
           f"scene {args.scene}")  # fmt: skip
-    print("| auto-reset | obstacle contacts | beams | batch | env steps/s | compile s |\n|"
-          + "---|" * 6)  # fmt: skip
-    for auto_reset in args.auto_reset:
-        for contacts in args.obstacle_contacts:
-            for beams in args.beams:
-                for batch in args.batches:
-                    sps, compile_s = measure(
-                        args.scene, batch, beams, args.steps, args.repeats, contacts == "on",
-                        auto_reset,
-                    )  # fmt: skip
-                    print(f"| {auto_reset} | {contacts} | {beams} | {batch} | {sps:,.0f} | "
-                          f"{compile_s:.1f} |", flush=True)  # fmt: skip
+    print("| auto-reset | obstacle contacts | solver | beams | batch | env steps/s | compile s |"
+          "\n|" + "---|" * 7)  # fmt: skip
+    settings = itertools.product(
+        args.auto_reset, args.obstacle_contacts, args.solver, args.beams, args.batches
+    )
+    for auto_reset, contacts, solver, beams, batch in settings:
+        sps, compile_s = measure(
+            args.scene, batch, beams, args.steps, args.repeats, contacts == "on", auto_reset,
+            solver,
+        )  # fmt: skip
+        print(f"| {auto_reset} | {contacts} | {solver[0]}/{solver[1]} | {beams} | {batch} | "
+              f"{sps:,.0f} | {compile_s:.1f} |", flush=True)  # fmt: skip
 
 
 if __name__ == "__main__":
