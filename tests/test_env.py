@@ -342,6 +342,22 @@ def test_long_batched_rollout_finite_and_autoreset_draws_new_layouts(batched_dyn
     assert np.all(np.abs(z - 0.033) < 0.02)  # upright on its wheels
 
 
+def test_four_line_searches_solve_as_eight_do(batched_dynamic):
+    """The default 4 line-search iterations per solver iteration give the physics of 8 (batched,
+    every one runs): 20 substeps of 64 envs mid-drive agree to float rounding (2 would not)."""
+    env, state, rollout = batched_dynamic
+    state = rollout(state, jax.random.key(7))[0]  # 250 random-command steps in
+
+    def substeps(model):
+        step = lambda d, _: (mjx.step(model, d), d.qpos)
+        return jax.jit(jax.vmap(lambda d: jax.lax.scan(step, d, length=20)[1]))
+
+    qpos = substeps(env.mjx_model)(state.pipeline_state)
+    assert env.mjx_model.opt.ls_iterations == 4
+    eight = envs.make("dynamic", episode_length=20, solver_ls_iterations=8).mjx_model
+    np.testing.assert_allclose(qpos, substeps(eight)(state.pipeline_state), atol=1e-5)
+
+
 def test_autoreset_rejects_a_bad_chunk_count(env):
     with pytest.raises(ValueError, match="reset_chunks must be positive, got 0"):
         envs.AutoReset(env, reset_chunks=0)
@@ -447,9 +463,9 @@ def test_lidar_frames_append_the_previous_scans_and_restart_with_each_episode():
 
 
 def test_solver_iterations_reach_the_model():
-    """The scene's solver settings are the compiled model's and MJX's (default 4 / 8)."""
+    """The scene's solver settings are the compiled model's and MJX's (default 4 / 4)."""
     default = build_model(envs.default_config("dynamic"))[0].opt
-    assert (default.iterations, default.ls_iterations) == (4, 8)
+    assert (default.iterations, default.ls_iterations) == (4, 4)
     cfg = envs.default_config("dynamic").replace(solver_iterations=2, solver_ls_iterations=3)
     model = build_model(cfg)[0]
     assert (model.opt.iterations, model.opt.ls_iterations) == (2, 3)

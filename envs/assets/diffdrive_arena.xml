@@ -17,7 +17,7 @@
 -->
 <mujoco model="diffdrive_arena">
   <compiler angle="radian" autolimits="true"/>
-  <option timestep="0.02" integrator="implicitfast" cone="pyramidal" iterations="4" ls_iterations="8">
+  <option timestep="0.02" integrator="implicitfast" cone="pyramidal" iterations="4" ls_iterations="4">
     <flag eulerdamp="disable"/>
   </option>
   <visual>
