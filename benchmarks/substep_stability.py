@@ -4,6 +4,7 @@ actions) at several `sim_dt` and solver iteration counts, compared with the fine
     python benchmarks/substep_stability.py                       # 8 / 4 / 2 / 1 substeps
     python benchmarks/substep_stability.py --episodes 256 --sim-dts 0.0125 0.025 0.05
     python benchmarks/substep_stability.py --sim-dts 0.0125 0.025 --solver 8/16 4/8 2/4 1/2
+    python benchmarks/substep_stability.py --sim-dts 0.025 --solver 8/16 4/8 4/4 4/3 4/2 3/8
 
 Each episode runs without auto-reset for `--steps` control steps of smooth random commands
 (a random walk in the action space, so the robot drives, turns and hits things); the table
@@ -84,7 +85,9 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--scene", default="dynamic")
     parser.add_argument("--sim-dts", type=float, nargs="+", default=[0.0125, 0.025, 0.05, 0.1])
-    parser.add_argument("--solver", type=solver_pair, nargs="+", default=[(4, 8)],
+    default = envs.SceneConfig()
+    parser.add_argument("--solver", type=solver_pair, nargs="+",
+                        default=[(default.solver_iterations, default.solver_ls_iterations)],
                         metavar="IT/LS", help="iterations / line-search iterations")  # fmt: skip
     parser.add_argument("--episodes", type=int, default=64)
     parser.add_argument("--steps", type=int, default=150)
