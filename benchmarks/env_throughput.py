@@ -26,7 +26,7 @@ import time
 import brax_reference
 import jax
 from brax.envs.wrappers import training as brax_wrappers
-from substep_stability import solver_pair
+from substep_stability import default_solver, solver_pair
 
 import envs
 
@@ -84,9 +84,7 @@ def main() -> None:
                         "for the finished envs only); every-env: vmap of AutoReset.step (drawn "
                         "for every env, kept where one finished); brax: Brax's training "
                         "wrappers (back to each env's first state)")  # fmt: skip
-    default = envs.SceneConfig()
-    parser.add_argument("--solver", type=solver_pair, nargs="+",
-                        default=[(default.solver_iterations, default.solver_ls_iterations)],
+    parser.add_argument("--solver", type=solver_pair, nargs="+", default=[default_solver()],
                         help="ITERATIONS/LS_ITERATIONS pairs")  # fmt: skip
     args = parser.parse_args()
     device = jax.devices()[0]

@@ -81,13 +81,17 @@ def solver_pair(text: str) -> tuple[int, int]:
     return iterations, ls_iterations
 
 
+def default_solver() -> tuple[int, int]:
+    """The scene config's (solver_iterations, solver_ls_iterations)."""
+    cfg = envs.SceneConfig()
+    return cfg.solver_iterations, cfg.solver_ls_iterations
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--scene", default="dynamic")
     parser.add_argument("--sim-dts", type=float, nargs="+", default=[0.0125, 0.025, 0.05, 0.1])
-    default = envs.SceneConfig()
-    parser.add_argument("--solver", type=solver_pair, nargs="+",
-                        default=[(default.solver_iterations, default.solver_ls_iterations)],
+    parser.add_argument("--solver", type=solver_pair, nargs="+", default=[default_solver()],
                         metavar="IT/LS", help="iterations / line-search iterations")  # fmt: skip
     parser.add_argument("--episodes", type=int, default=64)
     parser.add_argument("--steps", type=int, default=150)
