@@ -15,29 +15,13 @@ float rounding alone carries two runs apart.
 """
 
 import argparse
-import ast
-import dataclasses
 import platform
 
 import jax
 import numpy as np
+from time_to_success import overrides
 
 import envs
-
-
-def scene_overrides(pairs: list[str]) -> dict:
-    """`KEY=VALUE` pairs as `SceneConfig` fields (`solver_ls_iterations=8`)."""
-    fields = {f.name for f in dataclasses.fields(envs.SceneConfig)}
-    result = {}
-    for pair in pairs:
-        key, sep, text = pair.partition("=")
-        if not sep or key not in fields:
-            raise SystemExit(f"{pair!r}: expected KEY=VALUE with KEY a SceneConfig field")
-        try:
-            result[key] = ast.literal_eval(text)
-        except (ValueError, SyntaxError):
-            result[key] = text
-    return result
 
 
 def label(settings: dict) -> str:
@@ -132,8 +116,8 @@ def main() -> None:
         "--nudge", type=float, default=1e-6, help="the baseline's start offset in m"
     )
     args = parser.parse_args()
-    reference = scene_overrides(args.reference)
-    variants = [scene_overrides(v) for v in args.variant]
+    reference = overrides(args.reference, envs.SceneConfig, "--reference")
+    variants = [overrides(v, envs.SceneConfig, "--variant") for v in args.variant]
     device = jax.devices()[0]
     print(f"device: {device.platform} {device.device_kind}, host: "
           f"{platform.processor() or platform.machine()}, jax {jax.__version__}, "

@@ -187,14 +187,17 @@ def row(name: str, seed: int, compile_s: float, evals: list, args) -> dict:
     }
 
 
-def overrides(pairs: list[str]) -> dict:
-    """`KEY=VALUE` pairs as train.py's fields (`grad_updates_per_step=16`, `hidden=(512,512)`)."""
-    fields = {f.name for f in dataclasses.fields(trainer.TrainArgs)}
+def overrides(pairs: list[str], fields_of=trainer.TrainArgs, flag: str = "--set") -> dict:
+    """`KEY=VALUE` pairs as fields of `fields_of`, train.py's by default
+    (`grad_updates_per_step=16`, `hidden=(512,512)`); a bad pair exits naming `flag`."""
+    fields = {f.name for f in dataclasses.fields(fields_of)}
     result = {}
     for pair in pairs:
         key, sep, text = pair.partition("=")
         if not sep or key not in fields:
-            raise SystemExit(f"--set {pair!r}: expected KEY=VALUE with KEY a train.py field")
+            raise SystemExit(
+                f"{flag} {pair!r}: expected KEY=VALUE with KEY a {fields_of.__name__} field"
+            )
         try:
             result[key] = ast.literal_eval(text)
         except (ValueError, SyntaxError):
