@@ -116,8 +116,8 @@ def main() -> None:
         "--nudge", type=float, default=1e-6, help="the baseline's start offset in m"
     )
     args = parser.parse_args()
-    reference = overrides(args.reference, envs.SceneConfig, "--reference")
-    variants = [overrides(v, envs.SceneConfig, "--variant") for v in args.variant]
+    reference = overrides(args.reference, envs.SceneConfig, "--reference", "SceneConfig")
+    variants = [overrides(v, envs.SceneConfig, "--variant", "SceneConfig") for v in args.variant]
     device = jax.devices()[0]
     print(f"device: {device.platform} {device.device_kind}, host: "
           f"{platform.processor() or platform.machine()}, jax {jax.__version__}, "

@@ -187,17 +187,18 @@ def row(name: str, seed: int, compile_s: float, evals: list, args) -> dict:
     }
 
 
-def overrides(pairs: list[str], fields_of=trainer.TrainArgs, flag: str = "--set") -> dict:
+def overrides(
+    pairs: list[str], fields_of=trainer.TrainArgs, flag: str = "--set", owner: str = "train.py"
+) -> dict:
     """`KEY=VALUE` pairs as fields of `fields_of`, train.py's by default
-    (`grad_updates_per_step=16`, `hidden=(512,512)`); a bad pair exits naming `flag`."""
+    (`grad_updates_per_step=16`, `hidden=(512,512)`); a bad pair exits naming `flag`, the pair
+    and the fields' `owner`."""
     fields = {f.name for f in dataclasses.fields(fields_of)}
     result = {}
     for pair in pairs:
         key, sep, text = pair.partition("=")
         if not sep or key not in fields:
-            raise SystemExit(
-                f"{flag} {pair!r}: expected KEY=VALUE with KEY a {fields_of.__name__} field"
-            )
+            raise SystemExit(f"{flag} {pair!r}: expected KEY=VALUE with KEY a {owner} field")
         try:
             result[key] = ast.literal_eval(text)
         except (ValueError, SyntaxError):
