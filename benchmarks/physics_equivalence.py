@@ -70,18 +70,20 @@ def ending(r: dict) -> tuple[np.ndarray, np.ndarray]:
     return step, np.where(step < 0, 0, 1 + collided)
 
 
-def compare(ref: dict, other: dict) -> dict[str, float]:
-    """Differences over the steps where neither episode had ended, the step on which one ends
-    excluded."""
-    (t_ref, how_ref), (t_other, how_other) = ending(ref), ending(other)
+def gap(ref: dict, other: dict, name: str) -> np.ndarray:
+    """|difference| of `name` per step and episode over the steps where neither episode had
+    ended, the step on which one ends excluded (0 elsewhere)."""
+    t_ref, t_other = ending(ref)[0], ending(other)[0]
     last = np.where(t_ref < 0, t_other, np.where(t_other < 0, t_ref, np.minimum(t_ref, t_other)))
-    steps = np.arange(ref["qpos"].shape[0])[:, None]
+    steps = np.arange(ref[name].shape[0])[:, None]
     running = ((last < 0) | (steps < last))[..., None]
+    return np.where(running, np.abs(ref[name] - other[name]), 0)
 
-    def gap(name):
-        return np.where(running, np.abs(ref[name] - other[name]), 0)
 
-    qpos = gap("qpos").max(axis=(0, 2))
+def compare(ref: dict, other: dict) -> dict[str, float]:
+    """The differences of `gap`, and how the episodes ended."""
+    (t_ref, how_ref), (t_other, how_other) = ending(ref), ending(other)
+    qpos = gap(ref, other, "qpos").max(axis=(0, 2))
     same_end = (t_ref == t_other) & (how_ref == how_other)
     return {
         "episodes": qpos.size,
@@ -91,8 +93,8 @@ def compare(ref: dict, other: dict) -> dict[str, float]:
         "qpos median": float(np.median(qpos)),
         "qpos 99%": float(np.quantile(qpos, 0.99)),
         "qpos max": float(qpos.max()),
-        "clearance max": float(gap("clearance").max()),
-        "obs max": float(gap("obs").max()),
+        "clearance max": float(gap(ref, other, "clearance").max()),
+        "obs max": float(gap(ref, other, "obs").max()),
     }
 
 
