@@ -1,22 +1,29 @@
-"""One persistent XLA compilation cache for the whole test session, in a fresh temporary folder.
+"""The test session runs under train.py's JAX settings, with one persistent XLA compilation
+cache in a fresh temporary folder.
 
 Several tests start train.py or eval.py in a subprocess (a killed run and its resume, the
 4-device checks, the command lines); each process would otherwise compile the same MJX
-programs again. The folder is new for every session, so no result depends on an earlier run.
+programs again. The cache key holds the XLA flags and JAX's settings, so the session applies
+the defaults the command lines apply (`runtime.apply_defaults`, before JAX starts): a
+subprocess then loads what a test compiled in this process. The folder is new for every
+session, so no result depends on an earlier run.
 """
 
 import os
 import shutil
 import tempfile
 
-import jax
+from adasac_jax import runtime
 
 _CACHE = tempfile.mkdtemp(prefix="adasac-xla-cache-")
+os.environ["JAX_COMPILATION_CACHE_DIR"] = _CACHE  # inherited by the subprocesses
+runtime.apply_defaults()  # what train.py and eval.py set, before JAX starts
+
+import jax  # noqa: E402
 
 
 def pytest_configure(config):
-    os.environ["JAX_COMPILATION_CACHE_DIR"] = _CACHE  # inherited by the subprocesses
-    jax.config.update("jax_compilation_cache_dir", _CACHE)
+    assert jax.config.jax_compilation_cache_dir == _CACHE, "JAX started before tests/conftest.py"
 
 
 def pytest_unconfigure(config):

@@ -174,7 +174,7 @@ def test_baseline_runs_checkpoints_and_resumes_exactly(out, algo):
 
 def test_sigkill_during_training_resumes(out):
     run = out / "killed"
-    cmd = [sys.executable, str(ROOT / "train.py"), "--algo", "sac_ar", "--out", str(out),
+    cmd = [sys.executable, str(ROOT / "train.py"), "--algo", "improved_sac", "--out", str(out),
            "--name", "killed", "--checkpoint-every", "1",
            "--total-env-steps", "100000"]  # fmt: skip
     for key, value in TINY.items():
