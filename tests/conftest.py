@@ -23,7 +23,7 @@ import jax  # noqa: E402
 
 
 def pytest_configure(config):
-    assert jax.config.jax_compilation_cache_dir == _CACHE, "JAX started before tests/conftest.py"
+    jax.config.update("jax_compilation_cache_dir", _CACHE)  # should a plugin have started JAX
 
 
 def pytest_unconfigure(config):
