@@ -3,11 +3,18 @@ iteration, the deterministic evaluator) lowered and compiled alone, one after th
 
     python benchmarks/compile_cost.py                                   # gpu preset, 4 algorithms
     python benchmarks/compile_cost.py --algos improved_sac --set num_envs=256   # on a CPU
+    python benchmarks/compile_cost.py --env-pieces --set num_envs=256   # inside the env step
 
 train.py compiles the iteration (and the evaluator) on threads while init and prefill compile
 and run, so its compile + prefill time is the longest chain, not the sum printed here; these
 rows say which program that chain waits on. Run with `JAX_COMPILATION_CACHE_DIR=` (empty): a
 persistent cache hit is not a compile.
+
+`--env-pieces` compiles pieces of the env step alone instead, batched at the preset's
+`num_envs` (the first algorithm's config): the auto-reset step the trainers take, the env step
+without resets, the reset (and its layout sampling and kinematics), the physics substeps, one
+`mjx.step` and its stages cumulatively (MJX's `fwd_position`, then velocity, actuation and
+acceleration, then the constraint solver), collision detection alone and the lidar alone.
 """
 
 from __future__ import annotations
@@ -17,9 +24,26 @@ import platform
 import time
 
 import jax
+import jax.numpy as jnp
+from mujoco import mjx
+from mujoco.mjx._src import forward as mjx_forward
+from mujoco.mjx._src import solver as mjx_solver
 from time_to_success import overrides, train_args
 
+import envs
 from adasac_jax import trainer
+from envs.layout import sample_layout
+
+
+def lower_and_compile(jitted, arguments) -> dict:
+    """Seconds to lower, seconds to compile, lines of StableHLO of `jitted(*arguments)`."""
+    tic = time.perf_counter()
+    lowered = jitted.lower(*arguments)
+    lower_s = time.perf_counter() - tic
+    tic = time.perf_counter()
+    lowered.compile()
+    return {"lower s": lower_s, "compile s": time.perf_counter() - tic,
+            "StableHLO lines": lowered.as_text().count("\n")}  # fmt: skip
 
 
 def program_costs(algo: str, args) -> list[dict]:
@@ -34,19 +58,52 @@ def program_costs(algo: str, args) -> list[dict]:
     programs = [("init", init, (key,)), ("prefill", prefill, (state,)),
                 ("train_iteration", iterate, (state,)),
                 ("evaluator", evaluator, (state.policy_params, key))]  # fmt: skip
-    rows = []
-    for name, jitted, arguments in programs:
-        tic = time.perf_counter()
-        lowered = jitted.lower(*arguments)
-        lower_s = time.perf_counter() - tic
-        tic = time.perf_counter()
-        lowered.compile()
-        rows.append({
-            "algorithm": algo, "program": name, "lower s": lower_s,
-            "compile s": time.perf_counter() - tic,
-            "StableHLO lines": lowered.as_text().count("\n"),
-        })  # fmt: skip
-    return rows
+    return [{"program": name, **lower_and_compile(jitted, arguments)}
+            for name, jitted, arguments in programs]  # fmt: skip
+
+
+def env_piece_costs(algo: str, args) -> list[dict]:
+    """One row per piece of the env step, each jitted alone over the config's batch of envs."""
+    cfg = trainer.resolve(train_args(algo, 0, args))
+    env = envs.NavEnv(trainer.scene_config(cfg))
+    wrapped, m, batch = envs.AutoReset(env), env.mjx_model, cfg["num_envs"]
+    keys = jax.random.split(jax.random.PRNGKey(0), batch)
+    state = jax.eval_shape(jax.vmap(wrapped.reset), keys)
+    raw = jax.eval_shape(jax.vmap(env.reset), keys)
+    action = jax.ShapeDtypeStruct((batch, env.action_size), jnp.float32)
+    data, obstacle_xy = raw.pipeline_state, raw.info["obstacle_xy"]
+
+    def mjx_stages(last: str):
+        def stages(d):
+            d = mjx_forward.fwd_position(m, d)
+            if last != "fwd_position":
+                d = mjx_forward.fwd_acceleration(
+                    m, mjx_forward.fwd_actuation(m, mjx_forward.fwd_velocity(m, d))
+                )
+            return d if last != "solve" else mjx_solver.solve(m, d)
+
+        return jax.vmap(stages)
+
+    substeps = env.cfg.n_substeps
+    pieces = [
+        ("auto-reset step (step_batch)", wrapped.step_batch, (state, action)),
+        ("env step (no reset)", jax.vmap(env.step), (raw, action)),
+        ("reset (layout + kinematics + lidar)", jax.vmap(env.reset), (keys,)),
+        ("reset's layout sampling", jax.vmap(lambda k: sample_layout(k, env.cfg)), (keys,)),
+        ("reset's mjx.kinematics", jax.vmap(mjx.kinematics, (None, 0)), (m, data)),
+        (f"physics: {substeps} x mjx.step", lambda d: jax.lax.fori_loop(
+            0, substeps, lambda _, d: jax.vmap(mjx.step, (None, 0))(m, d), d), (data,)),
+        ("physics: 1 x mjx.step", jax.vmap(mjx.step, (None, 0)), (m, data)),
+        ("mjx.step's fwd_position (kinematics, inertia, collision, constraints)",
+         mjx_stages("fwd_position"), (data,)),
+        ("... + fwd_velocity, fwd_actuation, fwd_acceleration", mjx_stages("acceleration"),
+         (data,)),
+        ("... + the constraint solver", mjx_stages("solve"), (data,)),
+        ("physics: 1 x mjx.collision", jax.vmap(mjx.collision, (None, 0)), (m, data)),
+        (f"lidar: {env.cfg.num_lidar_beams} x mjx.ray", jax.vmap(env.lidar), (data, obstacle_xy)),
+    ]  # fmt: skip
+    return [{"program": name, **lower_and_compile(jax.jit(fn), arguments)}
+            for name, fn, arguments in pieces]  # fmt: skip
 
 
 def main() -> None:
@@ -57,6 +114,8 @@ def main() -> None:
     parser.add_argument("--eval-episodes", type=int, default=256)
     parser.add_argument("--set", nargs="+", default=[], metavar="KEY=VALUE",
                         help="override preset values (e.g. num_envs=256)")  # fmt: skip
+    parser.add_argument("--env-pieces", action="store_true",
+                        help="compile pieces of the env step instead of the programs")  # fmt: skip
     args = parser.parse_args()
     args.set = overrides(args.set)
     device = jax.devices()[0]
@@ -65,6 +124,14 @@ def main() -> None:
           f"scene {args.scene}, preset {args.preset}, {args.eval_episodes} evaluation episodes, "
           f"compile cache {jax.config.jax_compilation_cache_dir or 'off'}"
           + "".join(f", {k}={v}" for k, v in args.set.items()))  # fmt: skip
+    if args.env_pieces:
+        num_envs = trainer.resolve(train_args(args.algos[0], 0, args))["num_envs"]
+        print(f"env pieces of {args.algos[0]}'s config, batched over {num_envs:,} envs")
+        print("| piece | lower s | compile s | StableHLO lines |\n|---|---|---|---|")
+        for row in env_piece_costs(args.algos[0], args):
+            print(f"| {row['program']} | {row['lower s']:.1f} | {row['compile s']:.1f} "
+                  f"| {row['StableHLO lines']:,} |", flush=True)  # fmt: skip
+        return
     print("| algorithm | program | lower s | compile s | StableHLO lines |\n|---|---|---|---|---|")
     for algo in args.algos:
         rows = program_costs(algo, args)
