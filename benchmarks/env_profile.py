@@ -10,7 +10,9 @@ resets every env and keeps the finished envs' resets, the way before 0.9); the e
 `n_substeps` physics steps + the lidar + rewards and observation. The physics step is split
 further into collision detection (`mjx.collision`) and the rest. The physics rows draw random
 wheel commands, as the env's random actions do; one row holds a constant command instead, to
-show how much earlier the batched solver then stops.
+show how much earlier the batched solver then stops. The collision and lidar rows move the
+poses they read by up to 0.1 mm on each step, so that XLA cannot hoist them out of the loop
+(before, it did: those two rows timed almost nothing); the last row times that move alone.
 """
 
 import argparse
@@ -46,7 +48,7 @@ def profile(scene: str, batch: int, beams: int, steps: int, repeats: int) -> dic
     keys = jax.random.split(jax.random.PRNGKey(0), batch)
     state = jax.jit(jax.vmap(wrapped.reset))(keys)
     raw = jax.jit(jax.vmap(env.reset))(keys)
-    data = state.pipeline_state
+    data, obstacle_xy = state.pipeline_state, state.info["obstacle_xy"]
     top = float(env.wheel_speeds(jnp.array([1.0, 1.0]))[1])  # the fastest wheel command
 
     def random_action(key):
@@ -57,8 +59,24 @@ def profile(scene: str, batch: int, beams: int, steps: int, repeats: int) -> dic
         solver stop early and under-states the physics by about a third."""
         return d.replace(ctrl=jax.random.uniform(key, d.ctrl.shape, minval=-top, maxval=top))
 
-    def ray_sum(d):
-        return jnp.sum(jax.vmap(env.lidar)(d, state.info["obstacle_xy"]))
+    def moved(d, xy, key):
+        """The poses that collision detection and the lidar read (geoms, sites, obstacles)
+        moved by up to 0.1 mm, so that each step of the timed loop computes anew: XLA hoists
+        out of a loop what depends only on values the loop carries unchanged, and a row fed
+        the same poses every step times almost nothing (the lidar row read 148 us where the
+        scan takes about 1.6 ms: 256 envs, 24 beams, on a CPU)."""
+        k_geom, k_site, k_xy = jax.random.split(key, 3)
+
+        def nudge(k, x):
+            return x + jax.random.uniform(k, x.shape, minval=-1e-4, maxval=1e-4)
+
+        d = d.replace(geom_xpos=nudge(k_geom, d.geom_xpos), site_xpos=nudge(k_site, d.site_xpos))
+        return d, nudge(k_xy, xy)
+
+    def lidar_step(carry, key):
+        d, xy = moved(*carry, key)
+        ranges = jax.vmap(env.lidar)(d, xy)
+        return d.replace(time=d.time + 1e-9 * jnp.sum(ranges)), xy
 
     pieces = {
         "auto-reset step": (lambda s, k: wrapped.step_batch(s, random_action(k)), state),
@@ -90,11 +108,12 @@ def profile(scene: str, batch: int, beams: int, steps: int, repeats: int) -> dic
             lambda d, k: jax.vmap(mjx.step, (None, 0))(m, random_ctrl(d, k)),
             data,
         ),
-        "physics: 1 x mjx.collision": (lambda d, k: jax.vmap(mjx.collision, (None, 0))(m, d), data),
-        f"lidar: {beams} x mjx.ray": (
-            lambda d, k: d.replace(time=d.time + 1e-9 * ray_sum(d)),
-            data,
+        "physics: 1 x mjx.collision": (
+            lambda c, k: (jax.vmap(mjx.collision, (None, 0))(m, moved(*c, k)[0]), c[1]),
+            (data, obstacle_xy),
         ),
+        f"lidar: {beams} x mjx.ray": (lidar_step, (data, obstacle_xy)),
+        "(the two rows' moved poses alone)": (lambda c, k: moved(*c, k), (data, obstacle_xy)),
     }
     return {name: _time(fn, carry, steps, repeats) for name, (fn, carry) in pieces.items()}
 
