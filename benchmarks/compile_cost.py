@@ -62,9 +62,9 @@ def program_costs(algo: str, args) -> list[dict]:
             for name, jitted, arguments in programs]  # fmt: skip
 
 
-def env_piece_costs(algo: str, args) -> list[dict]:
-    """One row per piece of the env step, each jitted alone over the config's batch of envs."""
-    cfg = trainer.resolve(train_args(algo, 0, args))
+def env_piece_costs(cfg: dict) -> list[dict]:
+    """One row per piece of the env step, each jitted alone over the resolved config's batch of
+    envs."""
     env = envs.NavEnv(trainer.scene_config(cfg))
     wrapped, m, batch = envs.AutoReset(env), env.mjx_model, cfg["num_envs"]
     keys = jax.random.split(jax.random.PRNGKey(0), batch)
@@ -125,10 +125,10 @@ def main() -> None:
           f"compile cache {jax.config.jax_compilation_cache_dir or 'off'}"
           + "".join(f", {k}={v}" for k, v in args.set.items()))  # fmt: skip
     if args.env_pieces:
-        num_envs = trainer.resolve(train_args(args.algos[0], 0, args))["num_envs"]
-        print(f"env pieces of {args.algos[0]}'s config, batched over {num_envs:,} envs")
+        cfg = trainer.resolve(train_args(args.algos[0], 0, args))
+        print(f"env pieces of {args.algos[0]}'s config, batched over {cfg['num_envs']:,} envs")
         print("| piece | lower s | compile s | StableHLO lines |\n|---|---|---|---|")
-        for row in env_piece_costs(args.algos[0], args):
+        for row in env_piece_costs(cfg):
             print(f"| {row['program']} | {row['lower s']:.1f} | {row['compile s']:.1f} "
                   f"| {row['StableHLO lines']:,} |", flush=True)  # fmt: skip
         return
