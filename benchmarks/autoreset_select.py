@@ -8,6 +8,7 @@ import time
 
 import jax
 import jax.numpy as jnp
+from common import hardware
 
 import envs
 from envs import wrappers
@@ -52,7 +53,7 @@ def measure(env) -> float:
 
 
 if __name__ == "__main__":
-    print(f"device: {jax.devices()[0].device_kind}, {B} envs, 24 beams, scene dynamic")
+    print(hardware(f"{B} envs", "24 beams", "scene dynamic"))
     print("| AutoReset selects | env steps/s |\n|---|---|")
     for name, cls in [("state fields", wrappers.AutoReset), ("all of mjx.Data", FullSelect)] * 2:
         print(f"| {name} | {measure(cls(envs.make('dynamic'))):,.0f} |", flush=True)

@@ -14,7 +14,6 @@ from __future__ import annotations
 
 import argparse
 import pathlib
-import platform
 import shutil
 import tempfile
 import time
@@ -22,6 +21,7 @@ import time
 import jax
 import jax.numpy as jnp
 import numpy as np
+from common import hardware
 
 from adasac_jax import trainer
 from adasac_jax.checkpoint import Checkpointer
@@ -73,7 +73,7 @@ def main() -> None:
                         help="transitions written before the save")  # fmt: skip
     parser.add_argument("--repeats", type=int, default=3)
     args = parser.parse_args()
-    print(f"device: {jax.devices()[0].platform}, host: {platform.machine()}, jax {jax.__version__}")
+    print(hardware(f"preset {args.preset}"))
     print("| buffer capacity | transitions written | save s (each) | restore s | MB on disk |")
     print("|---|---|---|---|---|")
     for capacity in args.capacities:

@@ -20,15 +20,14 @@ acceleration, then the constraint solver), collision detection alone and the lid
 from __future__ import annotations
 
 import argparse
-import platform
 import time
 
 import jax
 import jax.numpy as jnp
+from common import compile_cache, hardware, overrides, train_args
 from mujoco import mjx
 from mujoco.mjx._src import forward as mjx_forward
 from mujoco.mjx._src import solver as mjx_solver
-from time_to_success import overrides, train_args
 
 import envs
 from adasac_jax import trainer
@@ -118,12 +117,10 @@ def main() -> None:
                         help="compile pieces of the env step instead of the programs")  # fmt: skip
     args = parser.parse_args()
     args.set = overrides(args.set)
-    device = jax.devices()[0]
-    print(f"device: {device.platform} {device.device_kind}, host: "
-          f"{platform.processor() or platform.machine()}, jax {jax.__version__}, "
-          f"scene {args.scene}, preset {args.preset}, {args.eval_episodes} evaluation episodes, "
-          f"compile cache {jax.config.jax_compilation_cache_dir or 'off'}"
-          + "".join(f", {k}={v}" for k, v in args.set.items()))  # fmt: skip
+    print(hardware(
+        f"scene {args.scene}", f"preset {args.preset}", f"{args.eval_episodes} evaluation episodes",
+        compile_cache(), *(f"{k}={v}" for k, v in args.set.items()),
+    ))  # fmt: skip
     if args.env_pieces:
         cfg = trainer.resolve(train_args(args.algos[0], 0, args))
         print(f"env pieces of {args.algos[0]}'s config, batched over {cfg['num_envs']:,} envs")

@@ -16,11 +16,11 @@ poses they read by up to 0.1 mm on each step, so that XLA cannot hoist them out 
 """
 
 import argparse
-import platform
 import time
 
 import jax
 import jax.numpy as jnp
+from common import hardware
 from mujoco import mjx
 
 import envs
@@ -126,10 +126,7 @@ def main() -> None:
     parser.add_argument("--steps", type=int, default=50)
     parser.add_argument("--repeats", type=int, default=3)
     args = parser.parse_args()
-    device = jax.devices()[0]
-    print(f"device: {device.platform} {device.device_kind}, host: "
-          f"{platform.processor() or platform.machine()}, jax {jax.__version__}, "
-          f"scene {args.scene}, batch {args.batch}")  # fmt: skip
+    print(hardware(f"scene {args.scene}", f"batch {args.batch}"))
     for beams in args.beams:
         rows = profile(args.scene, args.batch, beams, args.steps, args.repeats)
         full = rows["auto-reset step"]

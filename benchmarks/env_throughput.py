@@ -20,12 +20,12 @@ default is the config's). Prints a Markdown table with the device named.
 
 import argparse
 import itertools
-import platform
 import time
 
 import brax_reference
 import jax
 from brax.envs.wrappers import training as brax_wrappers
+from common import hardware
 from substep_stability import default_solver, solver_pair
 
 import envs
@@ -87,10 +87,7 @@ def main() -> None:
     parser.add_argument("--solver", type=solver_pair, nargs="+", default=[default_solver()],
                         help="ITERATIONS/LS_ITERATIONS pairs")  # fmt: skip
     args = parser.parse_args()
-    device = jax.devices()[0]
-    print(f"device: {device.platform} {device.device_kind} x{jax.device_count()}, host: "
-          f"{platform.processor() or platform.machine()}, jax {jax.__version__}, "
-          f"scene {args.scene}")  # fmt: skip
+    print(hardware(f"scene {args.scene}"))
     print("| auto-reset | obstacle contacts | solver | beams | batch | env steps/s | compile s |"
           "\n|" + "---|" * 7)  # fmt: skip
     settings = itertools.product(

@@ -15,11 +15,10 @@ float rounding alone carries two runs apart.
 """
 
 import argparse
-import platform
 
 import jax
 import numpy as np
-from time_to_success import overrides
+from common import hardware, overrides
 
 import envs
 
@@ -120,11 +119,8 @@ def main() -> None:
     args = parser.parse_args()
     reference = overrides(args.reference, envs.SceneConfig, "--reference", "SceneConfig")
     variants = [overrides(v, envs.SceneConfig, "--variant", "SceneConfig") for v in args.variant]
-    device = jax.devices()[0]
-    print(f"device: {device.platform} {device.device_kind}, host: "
-          f"{platform.processor() or platform.machine()}, jax {jax.__version__}, "
-          f"scene {args.scene}, {args.episodes} episodes x {args.steps} steps, "
-          f"seed {args.seed}, reference: {label(reference)}")  # fmt: skip
+    print(hardware(f"scene {args.scene}", f"{args.episodes} episodes x {args.steps} steps",
+                   f"seed {args.seed}", f"reference: {label(reference)}"))  # fmt: skip
     run = lambda settings, nudge=0.0: rollout(  # noqa: E731
         args.scene, settings, args.episodes, args.steps, args.seed, nudge
     )

@@ -20,12 +20,12 @@ ITERATIONS/LS_ITERATIONS pairs (SceneConfig.solver_iterations, solver_ls_iterati
 """
 
 import argparse
-import platform
 import time
 
 import jax
 import jax.numpy as jnp
 import numpy as np
+from common import hardware
 
 import envs
 
@@ -98,11 +98,10 @@ def main() -> None:
     parser.add_argument("--seed", type=int, default=0)
     args = parser.parse_args()
     reference = (min(args.sim_dts), max(args.solver))
-    device = jax.devices()[0]
-    print(f"device: {device.platform} {device.device_kind}, host: "
-          f"{platform.processor() or platform.machine()}, jax {jax.__version__}, scene "
-          f"{args.scene}, {args.episodes} episodes x {args.steps} control steps of 0.1 s, "
-          f"reference sim_dt {reference[0]}, solver %d/%d" % reference[1])  # fmt: skip
+    print(hardware(
+        f"scene {args.scene}", f"{args.episodes} episodes x {args.steps} control steps of 0.1 s",
+        f"reference sim_dt {reference[0]}", "solver {}/{}".format(*reference[1]),
+    ))  # fmt: skip
     settings = [(dt, solver) for dt in sorted(args.sim_dts) for solver in args.solver]
     play = lambda dt, solver, nudge=0.0: run(  # noqa: E731
         args.scene, dt, solver, args.episodes, args.steps, args.seed, nudge

@@ -23,15 +23,13 @@ evaluation of the untrained policy) in that column.
 from __future__ import annotations
 
 import argparse
-import ast
-import dataclasses
 import importlib
 import math
-import platform
 import time
 
 import jax
 import numpy as np
+from common import compile_cache, hardware, overrides, train_args
 
 import envs
 from adasac_jax import trainer
@@ -89,14 +87,6 @@ def ours(algo: str, seed: int, args) -> dict:
                 break
         state, _ = iterate(state)
     return row(f"ours: {algo}", seed, compile_s, evals, args)
-
-
-def train_args(algo: str, seed: int, args) -> trainer.TrainArgs:
-    """train.py's arguments for one of our runs: the preset, the scene and the `--set` values."""
-    return trainer.TrainArgs(
-        algo=algo, scene=args.scene, preset=args.preset, seed=seed,
-        total_env_steps=10**12, progress=False, **args.set,
-    )  # fmt: skip
 
 
 def check_settings(args) -> None:
@@ -187,25 +177,6 @@ def row(name: str, seed: int, compile_s: float, evals: list, args) -> dict:
     }
 
 
-def overrides(
-    pairs: list[str], fields_of=trainer.TrainArgs, flag: str = "--set", owner: str = "train.py"
-) -> dict:
-    """`KEY=VALUE` pairs as fields of `fields_of`, train.py's by default
-    (`grad_updates_per_step=16`, `hidden=(512,512)`); a bad pair exits naming `flag`, the pair
-    and the fields' `owner`."""
-    fields = {f.name for f in dataclasses.fields(fields_of)}
-    result = {}
-    for pair in pairs:
-        key, sep, text = pair.partition("=")
-        if not sep or key not in fields:
-            raise SystemExit(f"{flag} {pair!r}: expected KEY=VALUE with KEY a {owner} field")
-        try:
-            result[key] = ast.literal_eval(text)
-        except (ValueError, SyntaxError):
-            result[key] = text
-    return result
-
-
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--algos", nargs="*", default=["improved_sac", "sac", "ppo", "qlearning"])
@@ -227,14 +198,13 @@ def main() -> None:
     args = parser.parse_args()
     args.set = overrides(args.set)
     check_settings(args)
-    device = jax.devices()[0]
-    print(f"device: {device.platform} {device.device_kind}, host: "
-          f"{platform.processor() or platform.machine()}, jax {jax.__version__}, "
-          f"scene {args.scene}, preset {args.preset}, target {args.target:.0%} over "
-          f"{args.eval_episodes} deterministic episodes every {args.eval_every:,} env steps, "
-          f"budget {args.budget_s:.0f} s, {'serial' if args.serial_compile else 'overlapped'} "
-          f"compile, compile cache {jax.config.jax_compilation_cache_dir or 'off'}"
-          + "".join(f", {k}={v}" for k, v in args.set.items()))  # fmt: skip
+    print(hardware(
+        f"scene {args.scene}", f"preset {args.preset}", f"target {args.target:.0%} over "
+        f"{args.eval_episodes} deterministic episodes every {args.eval_every:,} env steps",
+        f"budget {args.budget_s:.0f} s",
+        f"{'serial' if args.serial_compile else 'overlapped'} compile", compile_cache(),
+        *(f"{k}={v}" for k, v in args.set.items()),
+    ))  # fmt: skip
     header = False
     for seed in args.seeds:
         runs = [(ours, a) for a in args.algos] + [(brax_run, b) for b in args.brax]

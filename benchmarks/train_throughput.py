@@ -21,12 +21,12 @@ from __future__ import annotations
 import argparse
 import functools
 import math
-import platform
 import time
 
 import brax_reference
 import jax
 import numpy as np
+from common import hardware
 
 from adasac_jax import trainer
 from adasac_jax.algorithms import preset_values
@@ -161,10 +161,7 @@ def main() -> None:
     parser.add_argument("--sizes-only", action="store_true",
                         help="only the state's exact size (no training, any device)")  # fmt: skip
     args = parser.parse_args()
-    device = jax.devices()[0]
-    print(f"device: {device.platform} {device.device_kind}, host: "
-          f"{platform.processor() or platform.machine()}, jax {jax.__version__}, "
-          f"scene {args.scene}, preset gpu")  # fmt: skip
+    print(hardware(f"scene {args.scene}", "preset gpu"))
     columns = ["trainer", "num_envs", "batch", "updates/step", "compile+prefill s",
                "first iteration s", "env steps/s", "updates/s", "buffer", "state GiB", "peak GiB",
                "bytes/transition"]  # fmt: skip

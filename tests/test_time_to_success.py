@@ -9,12 +9,13 @@ import pytest
 
 sys.path.insert(0, str(pathlib.Path(__file__).parents[1] / "benchmarks"))
 import time_to_success  # noqa: E402
+from common import overrides  # noqa: E402
 
 
 def settings(algos, brax, pairs):
     return argparse.Namespace(
         algos=algos, brax=brax, scene="dynamic", preset="gpu",
-        set=time_to_success.overrides(pairs),
+        set=overrides(pairs),
     )  # fmt: skip
 
 

@@ -1,0 +1,57 @@
+"""What the benchmark scripts share: the header line that names the hardware, and `--set`'s
+KEY=VALUE parsing into train.py's (or another dataclass's) fields."""
+
+from __future__ import annotations
+
+import ast
+import dataclasses
+import platform
+
+import jax
+
+from adasac_jax import trainer
+
+
+def hardware(*details: str) -> str:
+    """The first line a benchmark prints: the accelerator, how many, the host's processor, the
+    JAX version, then `details` (the scene, the sizes...)."""
+    device = jax.devices()[0]
+    named = [
+        f"device: {device.platform} {device.device_kind} x{jax.device_count()}",
+        f"host: {platform.processor() or platform.machine()}",
+        f"jax {jax.__version__}",
+    ]
+    return ", ".join([*named, *details])
+
+
+def compile_cache() -> str:
+    """The persistent compile cache's directory, or `off`: a cold start's figure needs it off."""
+    return f"compile cache {jax.config.jax_compilation_cache_dir or 'off'}"
+
+
+def overrides(
+    pairs: list[str], fields_of=trainer.TrainArgs, flag: str = "--set", owner: str = "train.py"
+) -> dict:
+    """`KEY=VALUE` pairs as fields of `fields_of`, train.py's by default
+    (`grad_updates_per_step=16`, `hidden=(512,512)`); a bad pair exits naming `flag`, the pair
+    and the fields' `owner`."""
+    fields = {f.name for f in dataclasses.fields(fields_of)}
+    result = {}
+    for pair in pairs:
+        key, sep, text = pair.partition("=")
+        if not sep or key not in fields:
+            raise SystemExit(f"{flag} {pair!r}: expected KEY=VALUE with KEY a {owner} field")
+        try:
+            result[key] = ast.literal_eval(text)
+        except (ValueError, SyntaxError):
+            result[key] = text
+    return result
+
+
+def train_args(algo: str, seed: int, args) -> trainer.TrainArgs:
+    """train.py's arguments for one of our runs: the preset, the scene and the `--set` values
+    (`args` is the benchmark's parsed command line), with no step budget of its own."""
+    return trainer.TrainArgs(
+        algo=algo, scene=args.scene, preset=args.preset, seed=seed,
+        total_env_steps=10**12, progress=False, **args.set,
+    )  # fmt: skip
