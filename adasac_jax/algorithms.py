@@ -159,7 +159,11 @@ _SAC = {
     "gpu": dict(
         num_envs=2048,
         batch_size=2048,
-        buffer_size=2_000_000,
+        # 5M, the preset's whole budget, not 2M (0.11): on seeds 1 and 2 improved SAC's success
+        # fell back from its 90% crossing once the 2M began to be overwritten, and held with 5M
+        # (mean over 2.6M to 5.2M env steps 92.6% / 95.2% against 86.8% / 91.4%,
+        # docs/benchmarks.md). 1.3 GB of device memory; a checkpoint holds the rows written.
+        buffer_size=5_000_000,
         grad_updates_per_step=4,
         steps_per_iteration=10,
         learning_starts=40_000,
