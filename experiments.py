@@ -16,9 +16,7 @@ from __future__ import annotations
 import dataclasses
 import datetime
 import json
-import os
 import pathlib
-import platform
 import shlex
 import sys
 from typing import Literal
@@ -31,6 +29,7 @@ from adasac_jax.report import (
     TABLES,
     build_table,
     claims,
+    hardware,
     load_run,
     plot_bars,
     plot_curves,
@@ -112,14 +111,10 @@ def report(args: ExperimentArgs, algos, root: pathlib.Path) -> pathlib.Path:
     out = pathlib.Path(args.results) / f"{args.table}_{args.preset}{suffix}"
     out.mkdir(parents=True, exist_ok=True)
     table, rows = build_table(args.table, results)
-    import jax
-
-    device = jax.devices()[0]
     meta = {
         "command": "python " + shlex.join(sys.argv),
         "date": datetime.date.today().isoformat(),
-        "hardware": f"{platform.processor() or platform.machine()}, {os.cpu_count()} cores; "
-        f"JAX {jax.__version__} on {device.platform} ({device.device_kind})",
+        "hardware": hardware(),
         "runs": str(root),
         "convergence_rule": dataclasses.asdict(rule),
         "seeds_finished": {a: len(d) for a, d in dirs.items()},

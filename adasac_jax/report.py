@@ -7,7 +7,9 @@ import csv
 import dataclasses
 import json
 import math
+import os
 import pathlib
+import platform
 
 import numpy as np
 
@@ -41,6 +43,20 @@ PAPER = {
     },
 }
 REFERENCE = "improved_sac"
+
+
+def hardware(*details: str) -> str:
+    """One line naming where a figure was measured: the accelerator and how many, the host's
+    processor and cores, the JAX version, then `details` (the scene, the sizes...)."""
+    import jax
+
+    device = jax.devices()[0]
+    named = [
+        f"device: {device.platform} {device.device_kind} x{jax.device_count()}",
+        f"host: {platform.processor() or platform.machine()}, {os.cpu_count()} cores",
+        f"jax {jax.__version__}",
+    ]
+    return ", ".join([*named, *details])
 
 
 @dataclasses.dataclass(frozen=True)

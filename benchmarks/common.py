@@ -1,27 +1,18 @@
-"""What the benchmark scripts share: the header line that names the hardware, and `--set`'s
-KEY=VALUE parsing into train.py's (or another dataclass's) fields."""
+"""What the benchmark scripts share: the header line that names the hardware (the one
+experiments.py writes, `adasac_jax.report.hardware`), and `--set`'s KEY=VALUE parsing into
+train.py's (or another dataclass's) fields."""
 
 from __future__ import annotations
 
 import ast
 import dataclasses
-import platform
 
 import jax
 
 from adasac_jax import trainer
+from adasac_jax.report import hardware
 
-
-def hardware(*details: str) -> str:
-    """The first line a benchmark prints: the accelerator, how many, the host's processor, the
-    JAX version, then `details` (the scene, the sizes...)."""
-    device = jax.devices()[0]
-    named = [
-        f"device: {device.platform} {device.device_kind} x{jax.device_count()}",
-        f"host: {platform.processor() or platform.machine()}",
-        f"jax {jax.__version__}",
-    ]
-    return ", ".join([*named, *details])
+__all__ = ["compile_cache", "hardware", "overrides", "train_args"]
 
 
 def compile_cache() -> str:

@@ -2,11 +2,14 @@
 cache in a fresh temporary folder.
 
 Several tests start train.py or eval.py in a subprocess (a killed run and its resume, the
-4-device checks, the command lines); each process would otherwise compile the same MJX
-programs again. The cache key holds the XLA flags and JAX's settings, so the session applies
-the defaults the command lines apply (`runtime.apply_defaults`, before JAX starts): a
-subprocess then loads what a test compiled in this process. The folder is new for every
-session, so no result depends on an earlier run.
+4-device checks, the command lines), and pytest-xdist runs the test files in two worker
+processes (pyproject.toml's `-n 2 --dist loadfile`); each process would otherwise compile the
+same MJX programs again. The cache key holds the XLA flags and JAX's settings, so the session
+applies the defaults the command lines apply (`runtime.apply_defaults`, before JAX starts): a
+subprocess or the other worker then loads what a test compiled. The first process of the
+session makes the folder and removes it at the end; the workers and subprocesses it starts
+inherit it (ADASAC_TEST_XLA_CACHE). The folder is new for every session, so no result
+depends on an earlier run.
 """
 
 import os
@@ -15,7 +18,10 @@ import tempfile
 
 from adasac_jax import runtime
 
-_CACHE = tempfile.mkdtemp(prefix="adasac-xla-cache-")
+_SHARED = "ADASAC_TEST_XLA_CACHE"
+_OWNER = not os.environ.get(_SHARED)
+_CACHE = os.environ.get(_SHARED) or tempfile.mkdtemp(prefix="adasac-xla-cache-")
+os.environ[_SHARED] = _CACHE
 os.environ["JAX_COMPILATION_CACHE_DIR"] = _CACHE  # inherited by the subprocesses
 runtime.apply_defaults()  # what train.py and eval.py set, before JAX starts
 
@@ -27,4 +33,5 @@ def pytest_configure(config):
 
 
 def pytest_unconfigure(config):
-    shutil.rmtree(_CACHE, ignore_errors=True)
+    if _OWNER:
+        shutil.rmtree(_CACHE, ignore_errors=True)

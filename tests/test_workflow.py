@@ -46,7 +46,9 @@ def test_table_files_are_well_formed(experiment):
     out = tmp / "results" / "table2_smoke_empty"
     text = (out / "table.md").read_text()
     assert "Command: `python experiments.py table2 --preset smoke" in text
-    assert "Hardware:" in text and "Date:" in text
+    assert "Date:" in text
+    hardware = next(line for line in text.splitlines() if line.startswith("Hardware:"))
+    assert "device: cpu" in hardware and " cores, jax " in hardware  # report.hardware's line
     lines = [line for line in text.splitlines() if line.startswith("| ")]
     assert lines[0].startswith("| algorithm | seeds | success %")
     assert lines[1].startswith("| PPO | 2 |") and lines[2].startswith("| Improved SAC | 2 |")
