@@ -97,16 +97,26 @@ def make_algorithm(algo: str, values: dict, env, shards: Shards = ONE_DEVICE) ->
 # Every network uses ReLU except in PPO's cpu and gpu presets and the SAC family's cpu preset,
 # which use swish (0.7): on the cpu preset it lifted PPO's success by 4 to 5 points over 3
 # seeds (docs/baselines.md) and improved SAC's by 1.4 to 4.4 over 4 (docs/benchmarks.md).
+# Every observation holds the paper's one lidar scan except in the SAC family's gpu preset,
+# which appends the scan before (0.12, `lidar_frames`, a scene field).
 _SHARED = {
-    "smoke": dict(hidden=(32, 32), activation="relu", total_env_steps=960, total_episodes=None),
-    "cpu": dict(hidden=(256, 256), activation="relu", total_env_steps=200_000, total_episodes=None),
+    "smoke": dict(
+        hidden=(32, 32), activation="relu", lidar_frames=1, total_env_steps=960,
+        total_episodes=None,
+    ),
+    "cpu": dict(
+        hidden=(256, 256), activation="relu", lidar_frames=1, total_env_steps=200_000,
+        total_episodes=None,
+    ),
     "paper": dict(
-        hidden=(256, 256), activation="relu", gamma=0.95, total_env_steps=None, total_episodes=1000
+        hidden=(256, 256), activation="relu", lidar_frames=1, gamma=0.95, total_env_steps=None,
+        total_episodes=1000,
     ),
     "gpu": dict(
-        hidden=(256, 256), activation="relu", total_env_steps=5_000_000, total_episodes=None
+        hidden=(256, 256), activation="relu", lidar_frames=1, total_env_steps=5_000_000,
+        total_episodes=None,
     ),
-}
+}  # fmt: skip
 _SAC = {
     "smoke": dict(
         num_envs=8,
@@ -162,7 +172,8 @@ _SAC = {
         # 5M, the preset's whole budget, not 2M (0.11): on seeds 1 and 2 improved SAC's success
         # fell back from its 90% crossing once the 2M began to be overwritten, and held with 5M
         # (mean over 2.6M to 5.2M env steps 92.6% / 95.2% against 86.8% / 91.4%,
-        # docs/benchmarks.md). 1.3 GB of device memory; a checkpoint holds the rows written.
+        # docs/benchmarks.md). The training state is 2.1 GiB with two scans (1.2 with one); a
+        # checkpoint holds the rows written.
         buffer_size=5_000_000,
         grad_updates_per_step=4,
         steps_per_iteration=10,
@@ -174,6 +185,10 @@ _SAC = {
         tau=0.01,
         init_alpha=0.2,
         learn_alpha=True,
+        # Two scans (0.12): over six seeds improved SAC first reached 90% at 2.18M env steps
+        # on average against 2.60M with one, 3.2 to 4.2 points higher from 1.06M to 2.09M and
+        # level at 3.11M (docs/benchmarks.md). The observation grows from 31 to 55 floats.
+        lidar_frames=2,
     ),
 }
 _PPO = {

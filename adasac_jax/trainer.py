@@ -121,9 +121,10 @@ class TrainArgs:
     obstacle_contacts: bool = False
     """Simulate the chassis's contact forces with walls and obstacles (envs.SceneConfig); a
     collision ends the episode either way. Runs made before 0.4 had them on."""
-    lidar_frames: int = 1
+    lidar_frames: int | None = None
     """Lidar scans in the observation (envs.SceneConfig): 1 is the paper's single scan; from 2
-    the scans of the control steps before it are appended, so the movers' motion is seen."""
+    the scans of the control steps before it are appended, so the movers' motion is seen.
+    Default: the preset's (2 in the SAC family's gpu preset, else 1)."""
     devices: int | None = None
     """Devices to split the envs, the replay buffer and each batch over (data parallelism;
     num_envs and batch_size must divide by it). Default: every device JAX sees."""
@@ -173,7 +174,6 @@ def resolve(args: TrainArgs) -> dict:
         seed=args.seed,
         normalize_obs=args.normalize_obs,
         obstacle_contacts=args.obstacle_contacts,
-        lidar_frames=args.lidar_frames,
         eval_episodes=args.eval_episodes,
         checkpoint_every=args.checkpoint_every,
         checkpoint_buffer=args.checkpoint_buffer,

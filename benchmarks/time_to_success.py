@@ -117,7 +117,7 @@ def brax_run(which: str, seed: int, args) -> dict:
     brax_reference.restore_device_put_replicated()
     brax_train = importlib.import_module(f"brax.training.agents.{which}.train")
     cfg = {**preset_values(args.preset, which), **args.set}
-    env = brax_reference.brax_env(args.scene, **scene_overrides(args.set))
+    env = brax_reference.brax_env(args.scene, **scene_overrides(cfg))
     kwargs = brax_reference.TRAINER_KWARGS[which](cfg, env)
     budget_steps = args.brax_env_steps
     evals = []
@@ -148,7 +148,8 @@ def brax_run(which: str, seed: int, args) -> dict:
 
 
 def scene_overrides(values: dict) -> dict:
-    """The `--set` values that are scene fields (train.py passes them to envs.SceneConfig)."""
+    """The values that are scene fields (train.py passes them to envs.SceneConfig): the
+    preset's `lidar_frames` and what `--set` changes."""
     return {k: v for k, v in values.items() if k in trainer.SCENE_FIELDS}
 
 

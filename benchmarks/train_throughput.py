@@ -103,7 +103,7 @@ def brax_sac(overrides: dict, env_steps: int, scene: str) -> dict:
     from brax.training.agents.sac import train as sac
 
     cfg = {**preset_values("gpu", "sac"), **overrides}
-    env = brax_reference.brax_env(scene)
+    env = brax_reference.brax_env(scene, lidar_frames=cfg["lidar_frames"])  # as ours sees it
     marks = []
 
     def progress(steps, metrics):

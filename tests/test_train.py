@@ -87,6 +87,23 @@ def test_old_runs_keep_their_scene(tmp_path):
     assert scene_config(stacked).lidar_frames == 2
 
 
+@pytest.mark.parametrize(
+    ("algo", "preset", "flag", "frames"),
+    [("improved_sac", "gpu", None, 2), ("sac", "gpu", None, 2), ("improved_sac", "gpu", 1, 1),
+     ("ppo", "gpu", None, 1), ("qlearning", "gpu", None, 1), ("improved_sac", "cpu", None, 1),
+     ("ppo", "cpu", 3, 3)],
+)  # fmt: skip
+def test_lidar_frames_come_from_the_preset_unless_set(algo, preset, flag, frames):
+    """The SAC family's gpu preset appends the previous scan (0.12); every other preset keeps
+    the paper's one; --lidar-frames overrides either, and a bad value names itself."""
+    from adasac_jax.trainer import resolve, scene_config
+
+    cfg = resolve(TrainArgs(algo=algo, preset=preset, lidar_frames=flag))
+    assert cfg["lidar_frames"] == frames and scene_config(cfg).lidar_frames == frames
+    with pytest.raises(ValueError, match="lidar_frames must be in \\[1, 8\\], got 0"):
+        resolve(TrainArgs(algo=algo, preset=preset, lidar_frames=0))
+
+
 def test_short_run_logs_checkpoints_and_stays_finite(out):
     """Plain SAC; improved SAC's two switches are checked by the resume test below."""
     algo = "sac"
