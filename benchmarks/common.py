@@ -1,6 +1,6 @@
 """What the benchmark scripts share: the header line that names the hardware (the one
-experiments.py writes, `adasac_jax.report.hardware`), and `--set`'s KEY=VALUE parsing into
-train.py's (or another dataclass's) fields."""
+experiments.py writes, `adasac_jax.report.hardware`), `--set`'s KEY=VALUE parsing into
+train.py's (or another dataclass's) fields, and the scene fields Brax's trainers must see."""
 
 from __future__ import annotations
 
@@ -12,7 +12,7 @@ import jax
 from adasac_jax import trainer
 from adasac_jax.report import hardware
 
-__all__ = ["compile_cache", "hardware", "overrides", "train_args"]
+__all__ = ["compile_cache", "hardware", "overrides", "scene_overrides", "train_args"]
 
 
 def compile_cache() -> str:
@@ -46,3 +46,9 @@ def train_args(algo: str, seed: int, args) -> trainer.TrainArgs:
         algo=algo, scene=args.scene, preset=args.preset, seed=seed,
         total_env_steps=10**12, progress=False, **args.set,
     )  # fmt: skip
+
+
+def scene_overrides(values: dict) -> dict:
+    """The values that are scene fields (train.py passes them to envs.SceneConfig), for the
+    env a Brax trainer is given: the preset's `lidar_frames` and what the command changes."""
+    return {k: v for k, v in values.items() if k in trainer.SCENE_FIELDS}

@@ -29,7 +29,7 @@ import time
 
 import jax
 import numpy as np
-from common import compile_cache, hardware, overrides, train_args
+from common import compile_cache, hardware, overrides, scene_overrides, train_args
 
 import envs
 from adasac_jax import trainer
@@ -145,12 +145,6 @@ def brax_run(which: str, seed: int, args) -> dict:
         pass
     first = evals[0][0] if evals else math.nan
     return row(f"brax.training {which.upper()}", seed, first, evals, args)
-
-
-def scene_overrides(values: dict) -> dict:
-    """The values that are scene fields (train.py passes them to envs.SceneConfig): the
-    preset's `lidar_frames` and what `--set` changes."""
-    return {k: v for k, v in values.items() if k in trainer.SCENE_FIELDS}
 
 
 def report(name: str, seed: int, evaluation: tuple, failures: dict | None = None) -> None:

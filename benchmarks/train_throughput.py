@@ -26,7 +26,7 @@ import time
 import brax_reference
 import jax
 import numpy as np
-from common import hardware
+from common import hardware, scene_overrides
 
 from adasac_jax import trainer
 from adasac_jax.algorithms import preset_values
@@ -103,7 +103,7 @@ def brax_sac(overrides: dict, env_steps: int, scene: str) -> dict:
     from brax.training.agents.sac import train as sac
 
     cfg = {**preset_values("gpu", "sac"), **overrides}
-    env = brax_reference.brax_env(scene, lidar_frames=cfg["lidar_frames"])  # as ours sees it
+    env = brax_reference.brax_env(scene, **scene_overrides(cfg))  # as ours sees it
     marks = []
 
     def progress(steps, metrics):
@@ -152,6 +152,8 @@ def main() -> None:
     parser.add_argument("--grad-updates-per-step", type=int, default=None)
     parser.add_argument("--steps-per-iteration", type=int, default=None)
     parser.add_argument("--hidden", type=int, nargs="+", default=None)
+    parser.add_argument("--lidar-frames", type=int, default=None,
+                        help="lidar scans per observation (default: the preset's)")  # fmt: skip
     parser.add_argument("--buffer-sizes", type=int, nargs="+", default=[None],
                         help="replay capacities (default: max(20 x num_envs, 200k))")  # fmt: skip
     parser.add_argument("--iterations", type=int, default=10)
@@ -171,7 +173,8 @@ def main() -> None:
     for num_envs in args.num_envs:
         for buffer_size in args.buffer_sizes:
             overrides = {"num_envs": num_envs}
-            for name in ("batch_size", "grad_updates_per_step", "steps_per_iteration"):
+            for name in ("batch_size", "grad_updates_per_step", "steps_per_iteration",
+                         "lidar_frames"):  # fmt: skip
                 if getattr(args, name) is not None:
                     overrides[name] = getattr(args, name)
             if args.hidden:

@@ -1,4 +1,5 @@
-"""benchmarks/time_to_success.py checks its `--set` values before any trainer runs."""
+"""benchmarks/time_to_success.py checks its `--set` values before any trainer runs; Brax's
+trainers get the scene our run sees."""
 
 import argparse
 import pathlib
@@ -9,7 +10,7 @@ import pytest
 
 sys.path.insert(0, str(pathlib.Path(__file__).parents[1] / "benchmarks"))
 import time_to_success  # noqa: E402
-from common import overrides  # noqa: E402
+from common import overrides, scene_overrides  # noqa: E402
 
 
 def settings(algos, brax, pairs):
@@ -44,3 +45,17 @@ def test_good_settings_pass():
     args = settings(["improved_sac", "sac"], ["sac", "ppo"], pairs)
     time_to_success.check_settings(args)
     assert args.set == {"activation": "swish", "num_envs": 64, "lidar_frames": 2}
+
+
+@pytest.mark.parametrize(
+    ("algo", "pairs", "scene"),
+    [("sac", [], {"lidar_frames": 2}), ("ppo", [], {"lidar_frames": 1}),
+     ("sac", ["lidar_frames=1", "obstacle_contacts=True", "num_envs=64"],
+      {"lidar_frames": 1, "obstacle_contacts": True})],
+)  # fmt: skip
+def test_brax_sees_the_presets_scene_fields_and_the_set_ones(algo, pairs, scene):
+    """The env handed to Brax's trainer (brax_run, train_throughput's brax_sac) takes the
+    gpu preset's scene fields, 0.12's two scans for the SAC family, and what --set changes."""
+    from adasac_jax.algorithms import preset_values
+
+    assert scene_overrides({**preset_values("gpu", algo), **overrides(pairs)}) == scene
