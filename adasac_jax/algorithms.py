@@ -187,7 +187,8 @@ _SAC = {
         learn_alpha=True,
         # Two scans (0.12): over six seeds improved SAC first reached 90% at 2.18M env steps
         # on average against 2.60M with one, 3.2 to 4.2 points higher from 1.06M to 2.09M and
-        # level at 3.11M (docs/benchmarks.md). The observation grows from 31 to 55 floats.
+        # level at 3.11M; plain SAC 2.26M against 2.86M (docs/benchmarks.md). The observation
+        # grows from 31 to 55 floats.
         lidar_frames=2,
     ),
 }
