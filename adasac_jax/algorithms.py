@@ -236,6 +236,8 @@ _PPO = {
         max_grad_norm=0.5,
         clip_value=True,
     ),
+    # Not tuned: on it Brax's PPO with the same values reaches 92% at 4.3M env steps where
+    # ours peaks at 78% in 8.5M (seed 0, docs/baselines.md); on the cpu preset they are level.
     "gpu": dict(
         num_envs=4096,
         steps_per_iteration=20,
