@@ -206,6 +206,7 @@ _PPO = {
         ent_coef=0.005,
         max_grad_norm=0.5,
         clip_value=True,
+        softplus_std=False,
     ),
     "cpu": dict(
         num_envs=64,
@@ -220,6 +221,7 @@ _PPO = {
         ent_coef=0.005,
         max_grad_norm=0.5,
         clip_value=True,
+        softplus_std=False,
         activation="swish",
         total_env_steps=1_000_000,
     ),
@@ -235,9 +237,12 @@ _PPO = {
         ent_coef=0.005,
         max_grad_norm=0.5,
         clip_value=True,
+        softplus_std=False,
     ),
     # Not tuned: on it Brax's PPO with the same values reaches 92% at 4.3M env steps where
-    # ours peaks at 78% in 8.5M (seed 0, docs/baselines.md); on the cpu preset they are level.
+    # 0.12's peaked at 78% in 8.5M (seed 0, docs/baselines.md); on the cpu preset they are
+    # level. Brax's softplus standard deviation (0.13) gained 9.4 and 3.9 points at 1.06M and
+    # 2.13M env steps (means over seeds 0 to 3); Brax's PPO is still about 12 ahead.
     "gpu": dict(
         num_envs=4096,
         steps_per_iteration=20,
@@ -251,6 +256,7 @@ _PPO = {
         ent_coef=0.005,
         max_grad_norm=0.5,
         clip_value=True,
+        softplus_std=True,
         activation="swish",
         total_env_steps=50_000_000,
     ),

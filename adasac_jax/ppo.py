@@ -53,6 +53,9 @@ class PPOConfig:
     normalize_obs: bool = True
     normalize_advantages: bool = True
     clip_value: bool = True
+    softplus_std: bool = False
+    """Standard deviation softplus(head) + 0.001, as Brax's PPO (about 0.69 at the start);
+    off: exp(head), as SAC's actor (about 1). The head is clipped to [-5, 2] either way."""
     max_grad_norm: float = 0.5
     # Initial values of the traced hyperparameters (PPOHyperparams).
     learning_rate: float = 3e-4
@@ -153,8 +156,15 @@ def make_ppo(config: PPOConfig, env, shards: Shards = ONE_DEVICE) -> Algorithm:
     def observe(stats, obs):
         return normalize(stats if cfg.normalize_obs else None, obs)
 
+    def distribution(actor_params, obs):
+        """Mean and log standard deviation of the pre-tanh Gaussian."""
+        mean, head = actor.apply(actor_params, obs)
+        if cfg.softplus_std:
+            return mean, jnp.log(jax.nn.softplus(head) + 1e-3)
+        return mean, head
+
     def policy(params: PolicyParams, obs, key, deterministic: bool = False):
-        mean, log_std = actor.apply(params.actor, observe(params.obs_stats, obs))
+        mean, log_std = distribution(params.actor, observe(params.obs_stats, obs))
         if deterministic:
             return jnp.tanh(mean)
         return jnp.tanh(mean + jnp.exp(log_std) * jax.random.normal(key, mean.shape))
@@ -184,7 +194,7 @@ def make_ppo(config: PPOConfig, env, shards: Shards = ONE_DEVICE) -> Algorithm:
         env_state, state = carry
         step_index, key = xs
         obs = observe(state.obs_stats, env_state.obs)
-        mean, log_std = actor.apply(state.actor_params, obs)
+        mean, log_std = distribution(state.actor_params, obs)
         normal = functools.partial(jax.random.normal, shape=(action_size,))
         u = mean + jnp.exp(log_std) * jax.vmap(normal)(shards.row_keys(key, local_envs))
         nxt = step_batch(env_state, jnp.tanh(u))
@@ -204,7 +214,7 @@ def make_ppo(config: PPOConfig, env, shards: Shards = ONE_DEVICE) -> Algorithm:
 
     def loss_fn(params, state: PPOState, mb: Rollout, advantage, target, key):
         obs = observe(state.obs_stats, mb.obs)
-        mean, log_std = actor.apply(params["actor"], obs)
+        mean, log_std = distribution(params["actor"], obs)
         log_prob = tanh_gaussian_log_prob(mean, log_std, mb.raw_action)
         if cfg.normalize_advantages:  # over the minibatch of every device
             adv_mean, adv_var = shards.moments(advantage)

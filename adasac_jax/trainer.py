@@ -116,6 +116,8 @@ class TrainArgs:
     """PPO: weight of the entropy bonus."""
     clip_value: bool | None = None
     """PPO: clip the value update around the rollout's values."""
+    softplus_std: bool | None = None
+    """PPO: policy standard deviation softplus(head) + 0.001, as Brax's PPO (off: exp(head))."""
     normalize_obs: bool = True
     """Normalise observations with running statistics."""
     obstacle_contacts: bool = False

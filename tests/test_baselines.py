@@ -142,6 +142,35 @@ def test_ppo_learns_reach_1d(activation):
     assert int(state.counters.grad_steps) == 40 * 4 * 4
 
 
+@pytest.mark.parametrize("softplus_std, std", [(False, 1.0), (True, 0.6941)])
+def test_ppo_policy_standard_deviation(softplus_std, std):
+    """With a zero log-std head the pre-tanh spread is exp(0) = 1, or softplus(0) + 0.001."""
+    cfg = PPOConfig(**{**PPO_PROBE, "softplus_std": softplus_std})
+    ppo = make_ppo(cfg, envs.AutoReset(ContinuousBandit(target=(0.5, -0.3))))
+    params = jax.jit(ppo.init)(jax.random.PRNGKey(0)).policy_params
+    head = params.actor["params"]["Dense_1"]
+    zeroed = {"kernel": jnp.zeros_like(head["kernel"]), "bias": jnp.zeros_like(head["bias"])}
+    params = params.replace(actor={"params": {**params.actor["params"], "Dense_1": zeroed}})
+    keys = jax.random.split(jax.random.PRNGKey(1), 4000)
+    sample = jax.vmap(lambda k: ppo.policy(params, jnp.ones((1, 1)), k)[0])(keys)
+    mean = ppo.policy(params, jnp.ones((1, 1)), None, deterministic=True)[0]
+    spread = np.std(np.arctanh(np.clip(np.asarray(sample), -0.999999, 0.999999)), axis=0)
+    np.testing.assert_allclose(spread, std, rtol=0.05)
+    np.testing.assert_allclose(np.mean(np.arctanh(np.asarray(sample)), axis=0),
+                               np.arctanh(np.asarray(mean)), atol=0.08)  # fmt: skip
+
+
+def test_ppo_learns_reach_1d_with_softplus_std():
+    cfg = PPOConfig(num_envs=32, steps_per_iteration=32, num_minibatches=4, update_epochs=4,
+                    hidden=(64, 64), learning_rate=1e-3, gamma=0.9, softplus_std=True)  # fmt: skip
+    ppo = make_ppo(cfg, envs.AutoReset(Reach1D()))
+    state, metrics = run(ppo, 40)
+    obs = jnp.array([[0.0, 0.8], [-0.4, 1.2], [0.4, 0.4]])
+    action = np.asarray(ppo.policy(state.policy_params, obs, None, deterministic=True))
+    assert np.all(action[:, 0] > 0.8)
+    assert metrics["episode/success"] == 1.0
+
+
 DQN_PROBE = dict(num_envs=16, batch_size=128, buffer_size=10_000, hidden=(64, 64),
                  steps_per_iteration=20, learning_starts=256, gamma=0.9, learning_rate=1e-3,
                  eps_decay_steps=3000, tau=0.05)  # fmt: skip
