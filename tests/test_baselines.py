@@ -127,11 +127,12 @@ def test_ppo_learns_bandit():
     assert all(bool(v) for k, v in metrics.items() if k.startswith("finite/"))
 
 
-@pytest.mark.parametrize("activation", ["relu", "swish"])
-def test_ppo_learns_reach_1d(activation):
+@pytest.mark.parametrize("activation, softplus_std", [("relu", False), ("swish", False),
+                                                      ("relu", True)])  # fmt: skip
+def test_ppo_learns_reach_1d(activation, softplus_std):
     cfg = PPOConfig(num_envs=32, steps_per_iteration=32, num_minibatches=4, update_epochs=4,
-                    hidden=(64, 64), learning_rate=1e-3, gamma=0.9,
-                    activation=activation)  # fmt: skip
+                    hidden=(64, 64), learning_rate=1e-3, gamma=0.9, activation=activation,
+                    softplus_std=softplus_std)  # fmt: skip
     ppo = make_ppo(cfg, envs.AutoReset(Reach1D()))
     state, metrics = run(ppo, 40)
     obs = jnp.array([[0.0, 0.8], [-0.4, 1.2], [0.4, 0.4]])
@@ -154,21 +155,9 @@ def test_ppo_policy_standard_deviation(softplus_std, std):
     keys = jax.random.split(jax.random.PRNGKey(1), 4000)
     sample = jax.vmap(lambda k: ppo.policy(params, jnp.ones((1, 1)), k)[0])(keys)
     mean = ppo.policy(params, jnp.ones((1, 1)), None, deterministic=True)[0]
-    spread = np.std(np.arctanh(np.clip(np.asarray(sample), -0.999999, 0.999999)), axis=0)
-    np.testing.assert_allclose(spread, std, rtol=0.05)
-    np.testing.assert_allclose(np.mean(np.arctanh(np.asarray(sample)), axis=0),
-                               np.arctanh(np.asarray(mean)), atol=0.08)  # fmt: skip
-
-
-def test_ppo_learns_reach_1d_with_softplus_std():
-    cfg = PPOConfig(num_envs=32, steps_per_iteration=32, num_minibatches=4, update_epochs=4,
-                    hidden=(64, 64), learning_rate=1e-3, gamma=0.9, softplus_std=True)  # fmt: skip
-    ppo = make_ppo(cfg, envs.AutoReset(Reach1D()))
-    state, metrics = run(ppo, 40)
-    obs = jnp.array([[0.0, 0.8], [-0.4, 1.2], [0.4, 0.4]])
-    action = np.asarray(ppo.policy(state.policy_params, obs, None, deterministic=True))
-    assert np.all(action[:, 0] > 0.8)
-    assert metrics["episode/success"] == 1.0
+    pre_tanh = np.arctanh(np.clip(np.asarray(sample), -0.999999, 0.999999))
+    np.testing.assert_allclose(pre_tanh.std(axis=0), std, rtol=0.05)
+    np.testing.assert_allclose(pre_tanh.mean(axis=0), np.arctanh(np.asarray(mean)), atol=0.08)
 
 
 DQN_PROBE = dict(num_envs=16, batch_size=128, buffer_size=10_000, hidden=(64, 64),
