@@ -207,6 +207,7 @@ _PPO = {
         max_grad_norm=0.5,
         clip_value=True,
         softplus_std=False,
+        stats_before_update=False,
     ),
     "cpu": dict(
         num_envs=64,
@@ -222,6 +223,7 @@ _PPO = {
         max_grad_norm=0.5,
         clip_value=True,
         softplus_std=False,
+        stats_before_update=False,
         activation="swish",
         total_env_steps=1_000_000,
     ),
@@ -238,6 +240,7 @@ _PPO = {
         max_grad_norm=0.5,
         clip_value=True,
         softplus_std=False,
+        stats_before_update=False,
     ),
     # Not tuned: on it Brax's PPO with the same values reaches 92% at 4.3M env steps where
     # 0.12's peaked at 78% in 8.5M (seed 0, docs/baselines.md); on the cpu preset they are
@@ -257,6 +260,7 @@ _PPO = {
         max_grad_norm=0.5,
         clip_value=True,
         softplus_std=True,
+        stats_before_update=True,
         activation="swish",
         total_env_steps=50_000_000,
     ),

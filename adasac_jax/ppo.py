@@ -56,6 +56,10 @@ class PPOConfig:
     softplus_std: bool = False
     """Standard deviation softplus(head) + 0.001, as Brax's PPO (about 0.69 at the start);
     off: exp(head), as SAC's actor (about 1). The head is clipped to [-5, 2] either way."""
+    stats_before_update: bool = False
+    """Merge the rollout into the observation statistics before the update, as Brax's PPO, so
+    the update trains on the inputs the next rollout sees; off: after it, so the update sees
+    the rollout's own statistics (its first minibatch's probability ratio is 1)."""
     max_grad_norm: float = 0.5
     # Initial values of the traced hyperparameters (PPOHyperparams).
     learning_rate: float = 3e-4
@@ -275,14 +279,15 @@ def make_ppo(config: PPOConfig, env, shards: Shards = ONE_DEVICE) -> Algorithm:
         flat = jax.tree.map(lambda x: x.reshape(local_batch, *x.shape[2:]), rollout)
         data = (flat, advantage.reshape(-1), target.reshape(-1))
         params = {"actor": state.actor_params, "value": state.value_params}
+        stats = state.obs_stats
+        if cfg.normalize_obs:  # for the next rollout, and for this update if stats_before_update
+            stats = stats_update(stats, flat.obs, shards)
+        update_state = state.replace(obs_stats=stats) if cfg.stats_before_update else state
         (params, opt_state, _, _), update_metrics = jax.lax.scan(
             epoch,
-            (params, state.opt_state, state, data),
+            (params, state.opt_state, update_state, data),
             jax.random.split(k_update, cfg.update_epochs),
         )
-        stats = state.obs_stats
-        if cfg.normalize_obs:  # for the next rollout; this update used the rollout's own stats
-            stats = stats_update(stats, flat.obs, shards)
         counters = state.counters.replace(
             iteration=state.counters.iteration + 1,
             env_steps=state.counters.env_steps + batch_size,

@@ -118,6 +118,9 @@ class TrainArgs:
     """PPO: clip the value update around the rollout's values."""
     softplus_std: bool | None = None
     """PPO: policy standard deviation softplus(head) + 0.001, as Brax's PPO (off: exp(head))."""
+    stats_before_update: bool | None = None
+    """PPO: update the observation statistics from the rollout before the update, as Brax's
+    PPO (off: after it)."""
     normalize_obs: bool = True
     """Normalise observations with running statistics."""
     obstacle_contacts: bool = False

@@ -160,6 +160,32 @@ def test_ppo_policy_standard_deviation(softplus_std, std):
     np.testing.assert_allclose(pre_tanh.mean(axis=0), np.arctanh(np.asarray(mean)), atol=0.08)
 
 
+@pytest.fixture(scope="module")
+def ppo_one_update():
+    """One iteration of a single-minibatch, single-epoch PPO from the same state, with the
+    observation statistics merged after the update and before it."""
+    cfg = dict(PPO_PROBE, num_minibatches=1, update_epochs=1)
+    env = envs.AutoReset(Reach1D())
+    out = {}
+    for before in (False, True):
+        ppo = make_ppo(PPOConfig(**cfg, stats_before_update=before), env)
+        state = jax.jit(ppo.init)(jax.random.PRNGKey(0))
+        out[before] = (state, *jax.jit(ppo.train_iteration)(state))
+    return out
+
+
+def test_ppo_update_sees_the_rollouts_statistics_unless_stats_before_update(ppo_one_update):
+    """After: the update's inputs are normalised as the rollout's were, so the ratio starts at
+    1 (approx KL 0). Before: as the next rollout's will be, so it does not. The statistics
+    kept for the next rollout are the same merge of the same rollout either way."""
+    start, after, metrics_after = ppo_one_update[False]
+    _, before, metrics_before = ppo_one_update[True]
+    assert float(metrics_after["approx_kl"]) < 1e-6
+    assert float(metrics_before["approx_kl"]) > 1e-3
+    jax.tree.map(np.testing.assert_array_equal, after.obs_stats, before.obs_stats)
+    assert float(after.obs_stats.count) == 64 * 8 > float(start.obs_stats.count) == 0
+
+
 DQN_PROBE = dict(num_envs=16, batch_size=128, buffer_size=10_000, hidden=(64, 64),
                  steps_per_iteration=20, learning_starts=256, gamma=0.9, learning_rate=1e-3,
                  eps_decay_steps=3000, tau=0.05)  # fmt: skip
