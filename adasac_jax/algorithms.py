@@ -245,8 +245,8 @@ _PPO = {
     # Brax's PPO with the same values reaches 92% at 4.3M env steps where 0.12's peaked at 78%
     # in 8.5M (seed 0, docs/baselines.md). Brax's softplus standard deviation (0.13) gained
     # 9.4 and 3.9 points at 1.06M and 2.13M env steps, and its order of the statistics merge
-    # (0.14) 7.0 and 12.2 more (means over seeds 0 to 3): level with Brax's PPO at 2.13M, and
-    # 90% passed at 4.26M / 3.19M on seeds 0 / 1 (on the cpu preset that order was worse).
+    # (0.14) 7.0 and 12.2 more (means over seeds 0 to 3): level with Brax's PPO at 2.13M; 90%
+    # passed by 4.26M env steps on 3 of the 4 seeds (on the cpu preset that order was worse).
     "gpu": dict(
         num_envs=4096,
         steps_per_iteration=20,
