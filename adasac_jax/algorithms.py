@@ -246,8 +246,8 @@ _PPO = {
     # in 8.5M (seed 0, docs/baselines.md). Brax's softplus standard deviation (0.13) gained
     # 9.4 and 3.9 points at 1.06M and 2.13M env steps, and its order of the statistics merge
     # (0.14) 7.0 and 12.2 more (means over seeds 0 to 3): level with Brax's PPO at 2.13M; 90%
-    # passed by 4.26M env steps on 3 of the 4 seeds (on the cpu preset that order was worse).
-    # A learning rate of 6e-4 or 1e-3, or 8 epochs, was no better there.
+    # passed by 4.26M env steps on 3 of 5 seeds, a fourth at 7.45M (on the cpu preset that
+    # order was worse). A learning rate of 6e-4 or 1e-3, or 8 epochs, was no better there.
     "gpu": dict(
         num_envs=4096,
         steps_per_iteration=20,
