@@ -127,7 +127,8 @@ def test_uneven_splits_are_errors(make, config, message):
 
 def test_mjx_training_on_four_devices_resumes_exactly(tmp_path):
     """train.py's path on the MJX env: all 4 devices by default, checkpoints of the global
-    arrays, a resume equal to the uninterrupted run, one policy file."""
+    arrays, a resume equal to the uninterrupted run, one policy file; plain SAC (the suite's
+    one MJX run of it) keeps its learning rate and reward weights fixed."""
     common = dict(algo="sac", scene="empty", preset="smoke", eval_episodes=8, progress=False,
                   out=str(tmp_path), checkpoint_every=2)  # fmt: skip
     train(TrainArgs(total_env_steps=480, name="whole", **common))  # 160 prefill + 4 x 80
@@ -139,6 +140,8 @@ def test_mjx_training_on_four_devices_resumes_exactly(tmp_path):
         [json.loads(line) for line in (run / "metrics.jsonl").read_text().splitlines()]
         for run in (whole, split)
     ]
+    assert all(r["lr_multiplier"] == 1.0 for r in rows[0])  # plain SAC: fixed learning rate
+    assert all(r["weight/w1"] == pytest.approx(0.5) for r in rows[0])  # and fixed weighting
     drop = ("wall_time", "env_steps_per_s")
     assert [{k: v for k, v in r.items() if k not in drop} for r in rows[0]] == [
         {k: v for k, v in r.items() if k not in drop} for r in rows[1]

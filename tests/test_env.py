@@ -390,12 +390,15 @@ def test_autoreset_state_steps_like_a_fully_consistent_one(env, jit_step):
 def test_contract_every_scene(name):
     env = envs.AutoReset(envs.make(name, num_lidar_beams=16))
     batch = 3
-    reset = jax.jit(jax.vmap(env.reset))
-    step = jax.jit(jax.vmap(env.step))
-    state = reset(jax.random.split(jax.random.key(0), batch))
+
+    @jax.jit  # one compile per scene: the auto-reset step holds a reset already
+    def reset_and_step(keys):
+        state = jax.vmap(env.reset)(keys)
+        return state, jax.vmap(env.step)(state, jnp.zeros((batch, env.action_size)))
+
+    state, nxt = reset_and_step(jax.random.split(jax.random.key(0), batch))
     assert state.obs.shape == (batch, env.observation_size) == (batch, 16 + 7)
     assert state.obs.dtype == jnp.float32
-    nxt = step(state, jnp.zeros((batch, env.action_size)))
     for field in ("reward", "done", "terminated", "truncated"):
         assert getattr(nxt, field).shape == (batch,)
     assert nxt.terminated.dtype == jnp.bool_ and nxt.truncated.dtype == jnp.bool_

@@ -1,7 +1,8 @@
 """train.py end to end on the MJX env: every algorithm, resume, kill, divergence, bad input.
 
 Each distinct config compiles the whole MJX training loop once (about a minute on two CPU
-cores); runs of the same config in this process share the compiled program.
+cores); runs of the same config in this process share the compiled program, so the SAC-family
+tests all run improved SAC (plain SAC's MJX run is tests/multidevice_checks.py's).
 """
 
 import json
@@ -105,8 +106,8 @@ def test_lidar_frames_come_from_the_preset_unless_set(algo, preset, flag, frames
 
 
 def test_short_run_logs_checkpoints_and_stays_finite(out):
-    """Plain SAC; improved SAC's two switches are checked by the resume test below."""
-    algo = "sac"
+    """Improved SAC; its two switches are checked by the resume test below."""
+    algo = "improved_sac"
     args = TrainArgs(algo=algo, total_env_steps=480, out=str(out), checkpoint_every=2, **TINY)
     summary = train(args)
     run = out / f"{algo}_empty_s0"
@@ -114,8 +115,6 @@ def test_short_run_logs_checkpoints_and_stays_finite(out):
     assert [r["iteration"] for r in log] == list(range(1, len(log) + 1)) and len(log) == 4
     for key in ("loss/critic", "loss/actor", "alpha", "lr_multiplier", "weight/w1", "env_steps"):
         assert all(np.isfinite(r[key]) for r in log), key
-    assert all(r["lr_multiplier"] == 1.0 for r in log)
-    assert all(r["weight/w1"] == pytest.approx(0.5) for r in log)  # fixed weighting
     assert sorted(p.name for p in (run / "checkpoints").iterdir() if p.name.isdigit()) == ["2", "4"]
     assert (run / "policy.msgpack").exists()
     final = json.loads((run / "final.json").read_text())
@@ -228,7 +227,8 @@ def test_sigkill_during_training_resumes(out):
 
 def test_divergence_stops_with_named_quantity_and_keeps_checkpoint(out):
     args = TrainArgs(
-        algo="sac", total_env_steps=4000, out=str(out), name="diverge", checkpoint_every=1,
+        algo="improved_sac", total_env_steps=4000, out=str(out), name="diverge",
+        checkpoint_every=1,
         **TINY, actor_lr=1e30, critic_lr=1e30,
     )  # fmt: skip
     with pytest.raises(TrainingDiverged, match=r"non-finite .* at iteration \d+") as err:
@@ -279,11 +279,11 @@ def test_bad_input_one_line_error(tmp_path, argv, message):
 
 
 def test_existing_run_and_corrupt_checkpoint_untouched(out, tmp_path):
-    run = out / "sac_empty_s0"  # finished by the short-run test above
+    run = out / "improved_sac_empty_s0"  # finished by the short-run test above
     if not run.exists():
         pytest.skip("needs the short run of this module")
     before = {p: p.read_bytes() for p in run.rglob("*") if p.is_file()}
-    result = run_cli("--algo", "sac", "--scene", "empty", "--out", str(out), cwd=tmp_path)
+    result = run_cli("--algo", "improved_sac", "--scene", "empty", "--out", str(out), cwd=tmp_path)
     assert result.returncode == 2 and "already exists" in result.stderr
     assert {p: p.read_bytes() for p in run.rglob("*") if p.is_file()} == before
 
