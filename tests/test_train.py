@@ -1,4 +1,5 @@
-"""train.py end to end on the MJX env: every algorithm, resume, kill, divergence, bad input.
+"""train.py end to end on the MJX env: improved SAC, PPO and Q-learning; resume, kill,
+divergence, bad input.
 
 Each distinct config compiles the whole MJX training loop once (about a minute on two CPU
 cores); runs of the same config in this process share the compiled program, so the SAC-family
