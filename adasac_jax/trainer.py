@@ -130,6 +130,12 @@ class TrainArgs:
     """Lidar scans in the observation (envs.SceneConfig): 1 is the paper's single scan; from 2
     the scans of the control steps before it are appended, so the movers' motion is seen.
     Default: the preset's (2 in the SAC family's gpu preset, else 1)."""
+    discrete_linear: tuple[float, ...] | None = None
+    """Q-learning: linear commands of its discrete action set, in [-1, 1] (envs.SceneConfig;
+    the set is every linear x angular pair). Default: the scene's, 0, 0.5, 1."""
+    discrete_angular: tuple[float, ...] | None = None
+    """Q-learning: angular commands of its discrete action set, in [-1, 1]. Default: the
+    scene's, -1, -0.5, 0, 0.5, 1 (15 actions with the linear default)."""
     devices: int | None = None
     """Devices to split the envs, the replay buffer and each batch over (data parallelism;
     num_envs and batch_size must divide by it). Default: every device JAX sees."""
@@ -172,6 +178,7 @@ def resolve(args: TrainArgs) -> dict:
             flag = "--" + key.replace("_", "-")
             raise ValueError(f"{flag} does not apply to algorithm {args.algo!r}")
         cfg[key] = value
+    cfg.update(discrete_grid(args))
     cfg.update(
         algo=args.algo,
         scene=args.scene,
@@ -188,6 +195,20 @@ def resolve(args: TrainArgs) -> dict:
     validate(cfg)
     check_available_devices(cfg)
     return cfg
+
+
+def discrete_grid(args: TrainArgs) -> dict:
+    """The discrete action set's commands: the flags where set (Q-learning's alone), else the
+    scene's, so that every run's config.json names the set it used."""
+    scene = envs.default_config(args.scene)
+    grid = {}
+    for key in DISCRETE_FIELDS:
+        value = getattr(args, key)
+        if value is not None and family(args.algo) != "qlearning":
+            flag = "--" + key.replace("_", "-")
+            raise ValueError(f"{flag} does not apply to algorithm {args.algo!r}")
+        grid[key] = tuple(getattr(scene, key) if value is None else value)
+    return grid
 
 
 def check_available_devices(cfg: dict) -> None:
@@ -213,7 +234,10 @@ def validate(cfg: dict) -> None:
     scene_config(cfg)
 
 
-SCENE_FIELDS = ("obstacle_contacts", "lidar_frames")
+DISCRETE_FIELDS = ("discrete_linear", "discrete_angular")
+"""The TrainArgs fields that set Q-learning's discrete action set."""
+
+SCENE_FIELDS = ("obstacle_contacts", "lidar_frames", *DISCRETE_FIELDS)
 """The TrainArgs fields that are envs.SceneConfig fields."""
 
 
@@ -237,6 +261,9 @@ def read_config(run_dir: str | pathlib.Path) -> dict:
         cfg.setdefault("devices", 1)  # runs before data parallelism (0.3)
         cfg.setdefault("obstacle_contacts", True)  # runs before 0.4 simulated them
         cfg.setdefault("lidar_frames", 1)  # runs before 0.5 saw one scan
+        scene = envs.default_config(cfg["scene"])
+        for key in DISCRETE_FIELDS:  # runs before 0.15 used the scene's set
+            cfg[key] = tuple(cfg.get(key, getattr(scene, key)))
     except (json.JSONDecodeError, KeyError, TypeError) as err:
         raise CheckpointError(f"{path} is corrupt ({type(err).__name__}: {err})") from err
     return cfg

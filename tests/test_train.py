@@ -106,6 +106,43 @@ def test_lidar_frames_come_from_the_preset_unless_set(algo, preset, flag, frames
         resolve(TrainArgs(algo=algo, preset=preset, lidar_frames=0))
 
 
+def test_discrete_grid_is_a_qlearning_field_saved_with_the_run(tmp_path):
+    """--discrete-linear / --discrete-angular set Q-learning's action set (the Q network's
+    outputs follow it), are saved in config.json and read back as the scene's tuples; a run
+    saved before 0.15 gets the 15 actions it trained with; other algorithms and values
+    outside [-1, 1] are refused by name."""
+    import jax
+
+    import envs
+    from adasac_jax.algorithms import make_algorithm
+    from adasac_jax.trainer import read_config, resolve, scene_config
+
+    linear, angular = (0.0, 0.25, 0.5, 0.75, 1.0), (-1.0, 0.0, 1.0)
+    cfg = resolve(TrainArgs(algo="qlearning", discrete_linear=linear, discrete_angular=angular,
+                            **TINY))  # fmt: skip
+    (tmp_path / "config.json").write_text(json.dumps(cfg))
+    scene = scene_config(read_config(tmp_path))
+    assert (scene.discrete_linear, scene.discrete_angular) == (linear, angular)
+    env = envs.AutoReset(envs.NavEnv(scene))
+    assert env.discrete_actions.shape == (15, 2)
+    assert sorted(map(tuple, np.asarray(env.discrete_actions).tolist()))[:4] == [
+        (0.0, -1.0), (0.0, 0.0), (0.0, 1.0), (0.25, -1.0)]  # fmt: skip
+    params = jax.eval_shape(make_algorithm("qlearning", cfg, env).init, jax.random.PRNGKey(0))
+    layers = params.q_params["params"]["MLP_0"]
+    assert layers[max(layers)]["kernel"].shape[-1] == 15  # one Q value per action
+
+    default = resolve(TrainArgs(algo="qlearning", **TINY))
+    old = {k: v for k, v in default.items() if not k.startswith("discrete_")}
+    (tmp_path / "config.json").write_text(json.dumps(old))
+    restored = scene_config(read_config(tmp_path))
+    assert restored.discrete_linear == (0.0, 0.5, 1.0)
+    assert restored.discrete_angular == (-1.0, -0.5, 0.0, 0.5, 1.0)
+    with pytest.raises(ValueError, match="--discrete-linear does not apply to algorithm 'sac'"):
+        resolve(TrainArgs(algo="sac", discrete_linear=linear, **TINY))
+    with pytest.raises(ValueError, match="discrete_angular must be a non-empty tuple"):
+        resolve(TrainArgs(algo="qlearning", discrete_angular=(0.0, 1.5), **TINY))
+
+
 def test_short_run_logs_checkpoints_and_stays_finite(out):
     """Improved SAC; its two switches are checked by the resume test below."""
     algo = "improved_sac"
