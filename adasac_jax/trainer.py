@@ -207,7 +207,10 @@ def discrete_grid(args: TrainArgs) -> dict:
         if value is not None and family(args.algo) != "qlearning":
             flag = "--" + key.replace("_", "-")
             raise ValueError(f"{flag} does not apply to algorithm {args.algo!r}")
-        grid[key] = tuple(getattr(scene, key) if value is None else value)
+        try:
+            grid[key] = tuple(float(v) for v in (getattr(scene, key) if value is None else value))
+        except (TypeError, ValueError):
+            raise ValueError(f"{key} must be a tuple of numbers, got {value!r}") from None
     return grid
 
 

@@ -141,6 +141,8 @@ def test_discrete_grid_is_a_qlearning_field_saved_with_the_run(tmp_path):
         resolve(TrainArgs(algo="sac", discrete_linear=linear, **TINY))
     with pytest.raises(ValueError, match="discrete_angular must be a non-empty tuple"):
         resolve(TrainArgs(algo="qlearning", discrete_angular=(0.0, 1.5), **TINY))
+    with pytest.raises(ValueError, match="discrete_linear must be a tuple of numbers, got 'abc'"):
+        resolve(TrainArgs(algo="qlearning", discrete_linear="abc", **TINY))
 
 
 def test_short_run_logs_checkpoints_and_stays_finite(out):
