@@ -145,6 +145,23 @@ def test_discrete_grid_is_a_qlearning_field_saved_with_the_run(tmp_path):
         resolve(TrainArgs(algo="qlearning", discrete_linear="abc", **TINY))
 
 
+@pytest.mark.parametrize(
+    ("algo", "weighting", "adaptive_lr"),
+    [("sac", "fixed", False), ("sac_ar", "adaptive", False), ("sac_alr", "fixed", True),
+     ("improved_sac", "adaptive", True), ("ppo", "fixed", False), ("qlearning", "fixed", False)],
+)  # fmt: skip
+def test_each_algorithm_gets_its_reward_weighting_and_learning_rate(algo, weighting, adaptive_lr):
+    """The ablations are the two switches apart: sac_ar the adaptive reward weights alone,
+    sac_alr the loss-ratio learning rate alone (the MJX runs below train improved_sac and sac;
+    the switches' own effects are tested in test_reward.py and test_sac_learning.py)."""
+    from adasac_jax.algorithms import algorithm_config
+    from adasac_jax.trainer import resolve, scene_config
+
+    cfg = resolve(TrainArgs(algo=algo, **TINY))
+    assert scene_config(cfg).reward.weighting == weighting
+    assert getattr(algorithm_config(algo, cfg), "adaptive_lr", False) is adaptive_lr
+
+
 def test_short_run_logs_checkpoints_and_stays_finite(out):
     """Improved SAC; its two switches are checked by the resume test below."""
     algo = "improved_sac"
