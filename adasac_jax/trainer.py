@@ -175,8 +175,7 @@ def resolve(args: TrainArgs) -> dict:
         if value is None:
             continue
         if key not in cfg:
-            flag = "--" + key.replace("_", "-")
-            raise ValueError(f"{flag} does not apply to algorithm {args.algo!r}")
+            raise not_applicable(key, args.algo)
         cfg[key] = value
     cfg.update(discrete_grid(args))
     cfg.update(
@@ -197,6 +196,11 @@ def resolve(args: TrainArgs) -> dict:
     return cfg
 
 
+def not_applicable(key: str, algo: str) -> ValueError:
+    """The error for a train.py flag that algorithm `algo` does not take."""
+    return ValueError(f"--{key.replace('_', '-')} does not apply to algorithm {algo!r}")
+
+
 def discrete_grid(args: TrainArgs) -> dict:
     """The discrete action set's commands: the flags where set (Q-learning's alone), else the
     scene's, so that every run's config.json names the set it used."""
@@ -205,8 +209,7 @@ def discrete_grid(args: TrainArgs) -> dict:
     for key in DISCRETE_FIELDS:
         value = getattr(args, key)
         if value is not None and family(args.algo) != "qlearning":
-            flag = "--" + key.replace("_", "-")
-            raise ValueError(f"{flag} does not apply to algorithm {args.algo!r}")
+            raise not_applicable(key, args.algo)
         try:
             grid[key] = tuple(float(v) for v in (getattr(scene, key) if value is None else value))
         except (TypeError, ValueError):
@@ -264,9 +267,10 @@ def read_config(run_dir: str | pathlib.Path) -> dict:
         cfg.setdefault("devices", 1)  # runs before data parallelism (0.3)
         cfg.setdefault("obstacle_contacts", True)  # runs before 0.4 simulated them
         cfg.setdefault("lidar_frames", 1)  # runs before 0.5 saw one scan
-        scene = envs.default_config(cfg["scene"])
-        for key in DISCRETE_FIELDS:  # runs before 0.15 used the scene's set
-            cfg[key] = tuple(cfg.get(key, getattr(scene, key)))
+        cfg.setdefault("discrete_linear", (0.0, 0.5, 1.0))  # runs before 0.15: 15 actions
+        cfg.setdefault("discrete_angular", (-1.0, -0.5, 0.0, 0.5, 1.0))
+        for key in DISCRETE_FIELDS:
+            cfg[key] = tuple(cfg[key])
     except (json.JSONDecodeError, KeyError, TypeError) as err:
         raise CheckpointError(f"{path} is corrupt ({type(err).__name__}: {err})") from err
     return cfg
