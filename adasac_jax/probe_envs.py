@@ -8,9 +8,14 @@ from __future__ import annotations
 
 import jax
 import jax.numpy as jnp
-from brax.envs import base as brax_base
 
-from envs.nav_env import State
+from adasac_jax import runtime
+
+runtime.import_mjx_quietly()  # before brax imports mujoco.mjx
+
+from brax.envs import base as brax_base  # noqa: E402
+
+from envs.nav_env import State  # noqa: E402
 
 
 def _state(obs, reward, terminated, truncated, info, success=None):

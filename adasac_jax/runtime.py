@@ -17,11 +17,18 @@ JAX starts; the CPU scheduler flag alone by `avoid_cpu_hang`, which `import envs
   0.10.2), a loop over `mjx.step` of the default scene batched over 2048 or more envs never
   finishes with XLA's concurrency-optimised scheduler: every thread waits, none computes
   (tests/test_runtime.py runs it). No effect on a GPU.
+
+`import_mjx_quietly`, which `import envs` also calls, is not a setting: it keeps MJX's import
+from printing that its optional Warp back end is missing.
 """
 
 from __future__ import annotations
 
+import contextlib
+import io
+import logging
 import os
+import sys
 
 DEFAULTS = {
     "JAX_DEFAULT_MATMUL_PRECISION": "highest",
@@ -52,6 +59,20 @@ def avoid_cpu_hang(environ=os.environ) -> None:
     """Only the CPU scheduler flag; `import envs` calls it, so that scripts and notebooks that
     never call apply_defaults do not hang either. Takes effect if JAX has not yet started."""
     _add_xla_flag(environ, *CPU_FLAG)
+
+
+def import_mjx_quietly() -> None:
+    """Imports mujoco.mjx with its standard output caught. Without the optional warp-lang
+    package (we use MJX's JAX back end) mujoco-mjx 3.17 prints "Failed to import warp" and
+    "Failed to import mujoco_warp" on every import; that text goes to this module's logger
+    at DEBUG level instead. Nothing else is changed, and an import error still raises."""
+    if "mujoco.mjx" in sys.modules:
+        return
+    caught = io.StringIO()
+    with contextlib.redirect_stdout(caught):
+        import mujoco.mjx  # noqa: F401
+    if caught.getvalue():
+        logging.getLogger(__name__).debug("mujoco.mjx printed on import: %s", caught.getvalue())
 
 
 def _add_xla_flag(environ, name: str, value: str) -> bool:

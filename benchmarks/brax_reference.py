@@ -25,10 +25,15 @@ import functools
 
 import jax
 import jax.numpy as jnp
-from brax.envs import base as brax_base
 
-import envs
-from adasac_jax.networks import ACTIVATIONS
+from adasac_jax import runtime
+
+runtime.import_mjx_quietly()  # before brax imports mujoco.mjx
+
+from brax.envs import base as brax_base  # noqa: E402
+
+import envs  # noqa: E402
+from adasac_jax.networks import ACTIVATIONS  # noqa: E402
 
 
 def restore_device_put_replicated() -> None:

@@ -5,6 +5,7 @@ from __future__ import annotations
 from adasac_jax import runtime
 
 runtime.avoid_cpu_hang()  # before JAX's CPU backend starts: batched MJX loops hang without it
+runtime.import_mjx_quietly()  # without its "Failed to import warp" lines
 
 from envs.config import RewardConfig, RobotConfig, SceneConfig  # noqa: E402
 from envs.nav_env import NavEnv, State  # noqa: E402

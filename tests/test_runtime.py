@@ -6,6 +6,8 @@ import pathlib
 import subprocess
 import sys
 
+import pytest
+
 from adasac_jax import runtime
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
@@ -72,3 +74,26 @@ def test_batched_physics_loop_finishes_on_the_cpu():
         text=True, timeout=300, env={**environ, "JAX_PLATFORMS": "cpu"},
     )  # fmt: skip
     assert result.returncode == 0, result.stderr[-2000:]
+
+
+def _import_in_subprocess(code: str) -> subprocess.CompletedProcess:
+    return subprocess.run(
+        [sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True, timeout=300,
+        env={**os.environ, "JAX_PLATFORMS": "cpu"},
+    )  # fmt: skip
+
+
+def test_importing_the_project_prints_nothing_about_warp():
+    """mujoco-mjx prints "Failed to import warp" on import when warp-lang is absent (we use its
+    JAX back end); our modules catch it, brax's importers included, and log it at DEBUG."""
+    bare = _import_in_subprocess("import mujoco.mjx")
+    assert bare.returncode == 0, bare.stderr[-2000:]
+    if "Failed to import warp" not in bare.stdout:
+        pytest.skip("warp-lang is installed here: mujoco.mjx prints nothing to catch")
+    ours = _import_in_subprocess(
+        "import logging; logging.basicConfig(level=logging.DEBUG)\n"
+        "import adasac_jax.probe_envs, envs, adasac_jax.trainer"
+    )
+    assert ours.returncode == 0, ours.stderr[-2000:]
+    assert ours.stdout == "", ours.stdout
+    assert "mujoco.mjx printed on import: Failed to import warp" in ours.stderr
