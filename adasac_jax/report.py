@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import csv
 import dataclasses
+import importlib.metadata
 import json
 import math
 import os
@@ -47,16 +48,38 @@ REFERENCE = "improved_sac"
 
 def hardware(*details: str) -> str:
     """One line naming where a figure was measured: the accelerator and how many, the host's
-    processor and cores, the JAX version, then `details` (the scene, the sizes...)."""
+    processor and cores, the versions of JAX and of the libraries that set the numbers (a
+    CPU's training runs repeat exactly only on the same processor and versions), then
+    `details` (the scene, the sizes...)."""
     import jax
 
     device = jax.devices()[0]
     named = [
         f"device: {device.platform} {device.device_kind} x{jax.device_count()}",
-        f"host: {platform.processor() or platform.machine()}, {os.cpu_count()} cores",
+        f"host: {processor_name()}, {os.cpu_count()} cores",
         f"jax {jax.__version__}",
+        *(f"{name} {_version(name)}" for name in ("mujoco", "flax", "optax", "numpy")),
     ]
     return ", ".join([*named, *details])
+
+
+def processor_name(cpuinfo_path: str = "/proc/cpuinfo") -> str:
+    """The CPU's model name where Linux tells it (/proc/cpuinfo), else what `platform` does."""
+    try:
+        with open(cpuinfo_path) as cpuinfo:
+            for line in cpuinfo:
+                if line.startswith("model name"):
+                    return f"{line.split(':', 1)[1].strip()} ({platform.machine()})"
+    except OSError:
+        pass
+    return platform.processor() or platform.machine()
+
+
+def _version(package: str) -> str:
+    try:
+        return importlib.metadata.version(package)
+    except importlib.metadata.PackageNotFoundError:
+        return "not installed"
 
 
 @dataclasses.dataclass(frozen=True)

@@ -1,14 +1,22 @@
 """The convergence rule and the interval estimates on synthetic data with known answers."""
 
+import importlib.metadata
 import json
 import math
+import platform
 
 import numpy as np
 import pytest
 
 from adasac_jax.evaluation import mean_interval, wilson_interval
 from adasac_jax.metrics import ConvergenceRule, convergence, episode_curve, moving_average
-from adasac_jax.report import bootstrap_mean, iqm, probability_of_improvement
+from adasac_jax.report import (
+    bootstrap_mean,
+    hardware,
+    iqm,
+    probability_of_improvement,
+    processor_name,
+)
 
 N = 1000
 
@@ -117,3 +125,15 @@ def test_probability_of_improvement_known_values():
     assert probability_of_improvement(np.array([1.0, 1.0]), np.array([1.0, 1.0]), reps=200)[
         0
     ] == pytest.approx(0.5)  # ties count one half
+
+
+def test_hardware_line_names_the_processor_and_the_versions_that_set_the_numbers(tmp_path):
+    cpuinfo = tmp_path / "cpuinfo"
+    cpuinfo.write_text("processor\t: 0\nmodel name\t: Example CPU 9000\nflags\t: avx\n")
+    assert processor_name(str(cpuinfo)) == f"Example CPU 9000 ({platform.machine()})"
+    fallback = platform.processor() or platform.machine()
+    assert processor_name(str(tmp_path / "missing")) == fallback
+    line = hardware("scene dynamic")
+    assert f"host: {processor_name()}, " in line and line.endswith(", scene dynamic")
+    for package in ("mujoco", "flax", "optax", "numpy"):
+        assert f", {package} {importlib.metadata.version(package)}," in line
