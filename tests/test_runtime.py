@@ -65,32 +65,30 @@ def test_a_flag_the_user_set_is_not_repeated():
     assert runtime.apply_defaults(environ) == {}  # a second call changes nothing
 
 
+def _run_python(code: str, environ=os.environ) -> subprocess.CompletedProcess:
+    """Runs `code` in a fresh interpreter on the CPU, in the repository root."""
+    return subprocess.run(
+        [sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True, timeout=300,
+        env={**environ, "JAX_PLATFORMS": "cpu"},
+    )  # fmt: skip
+
+
 def test_batched_physics_loop_finishes_on_the_cpu():
     """Without --xla_cpu_enable_concurrency_optimized_scheduler=false (which `import envs`
     adds) this waits forever (jax 0.10.2, 2 cores): the timeout fails the test."""
     environ = {k: v for k, v in os.environ.items() if k != "XLA_FLAGS"}
-    result = subprocess.run(
-        [sys.executable, "-c", LOOPED_PHYSICS_AT_2048_ENVS], cwd=ROOT, capture_output=True,
-        text=True, timeout=300, env={**environ, "JAX_PLATFORMS": "cpu"},
-    )  # fmt: skip
+    result = _run_python(LOOPED_PHYSICS_AT_2048_ENVS, environ)
     assert result.returncode == 0, result.stderr[-2000:]
-
-
-def _import_in_subprocess(code: str) -> subprocess.CompletedProcess:
-    return subprocess.run(
-        [sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True, timeout=300,
-        env={**os.environ, "JAX_PLATFORMS": "cpu"},
-    )  # fmt: skip
 
 
 def test_importing_the_project_prints_nothing_about_warp():
     """mujoco-mjx prints "Failed to import warp" on import when warp-lang is absent (we use its
     JAX back end); our modules catch it, brax's importers included, and log it at DEBUG."""
-    bare = _import_in_subprocess("import mujoco.mjx")
+    bare = _run_python("import mujoco.mjx")
     assert bare.returncode == 0, bare.stderr[-2000:]
     if "Failed to import warp" not in bare.stdout:
         pytest.skip("warp-lang is installed here: mujoco.mjx prints nothing to catch")
-    ours = _import_in_subprocess(
+    ours = _run_python(
         "import logging; logging.basicConfig(level=logging.DEBUG)\n"
         "import adasac_jax.probe_envs, envs, adasac_jax.trainer"
     )
