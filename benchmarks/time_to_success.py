@@ -71,7 +71,7 @@ def ours(algo: str, seed: int, args) -> dict:
         iterate, evaluate = iterating.result(), evaluating.result()
     jax.block_until_ready(state)
     compile_s = time.perf_counter() - tic
-    evals, next_eval, eval_s = [], 0, 0.0
+    evals, next_eval, eval_s, metrics = [], 0, 0.0, {}
     while True:
         steps = int(state.counters.env_steps)
         if steps >= next_eval:
@@ -80,12 +80,14 @@ def ours(algo: str, seed: int, args) -> dict:
             success = float(np.mean(outcome["success"]))
             eval_s += time.perf_counter() - tic
             evals.append((time.perf_counter() - start, steps, success, eval_s))
-            failures = {k: float(np.mean(outcome[k])) for k in ("collision", "timeout")}
-            report(f"ours: {algo}", seed, evals[-1], failures)
+            details = {k: float(np.mean(outcome[k])) for k in ("collision", "timeout")}
+            if "q_mean" in metrics:  # the critic's estimate over the last update batches
+                details["q_mean"] = float(metrics["q_mean"])
+            report(f"ours: {algo}", seed, evals[-1], details)
             next_eval = steps + args.eval_every
             if success >= args.target or evals[-1][0] > args.budget_s:
                 break
-        state, _ = iterate(state)
+        state, metrics = iterate(state)
     return row(f"ours: {algo}", seed, compile_s, evals, args)
 
 
@@ -147,11 +149,11 @@ def brax_run(which: str, seed: int, args) -> dict:
     return row(f"brax.training {which.upper()}", seed, first, evals, args)
 
 
-def report(name: str, seed: int, evaluation: tuple, failures: dict | None = None) -> None:
+def report(name: str, seed: int, evaluation: tuple, details: dict | None = None) -> None:
     """One line per evaluation, as it happens: the learning curve behind the table's row (for
-    ours, also how the other episodes ended)."""
+    ours, also how the other episodes ended and, off-policy, the last iteration's mean Q)."""
     seconds, steps, success, _ = evaluation
-    ends = "".join(f", {k} {v:.3f}" for k, v in (failures or {}).items())
+    ends = "".join(f", {k} {v:.3f}" for k, v in (details or {}).items())
     print(f"  {name}, seed {seed}: {seconds:7.1f} s, {steps:>12,} env steps, "
           f"success {success:.3f}{ends}", flush=True)  # fmt: skip
 
