@@ -3,11 +3,13 @@
     python benchmarks/env_profile.py                      # default scene, 1024 envs
     python benchmarks/env_profile.py --batch 16384 --beams 24 360
 
-Each row is one jitted lax.scan of `--steps` batched calls of that piece (compile excluded),
-so the rows add up roughly to the full step: the auto-reset step = the env step + the resets
-of the envs that finished (`AutoReset.step_batch`, as the trainers step; the row below it
-resets every env and keeps the finished envs' resets, the way before 0.9); the env step =
-`n_substeps` physics steps + the lidar + rewards and observation. The physics step is split
+Each row is one jitted lax.scan of `--steps` batched calls of that piece (compile excluded;
+the last column is the first run's seconds, compile included), printed as soon as it is timed
+(a run stopped early keeps the rows it reached). The rows add up roughly to the full step:
+the auto-reset step = the env step + the resets of the envs that finished
+(`AutoReset.step_batch`, as the trainers step; the row below it resets every env and keeps the
+finished envs' resets, the way before 0.9); the env step = `n_substeps` physics steps + the
+lidar + rewards and observation. The physics step is split
 further into collision detection (`mjx.collision`) and the rest. The physics rows draw random
 wheel commands, as the env's random actions do; one row holds a constant command instead, to
 show how much earlier the batched solver then stops. The collision and lidar rows move the
@@ -26,22 +28,27 @@ from mujoco import mjx
 import envs
 
 
-def _time(fn, carry, steps: int, repeats: int) -> float:
-    """Microseconds per batched call of `fn(carry, key) -> carry`."""
+def _time(fn, carry, steps: int, repeats: int) -> tuple[float, float]:
+    """Microseconds per batched call of `fn(carry, key) -> carry`, and the seconds of the first
+    run (compile included)."""
 
     @jax.jit
     def run(carry, key):
         return jax.lax.scan(lambda c, k: (fn(c, k), None), carry, jax.random.split(key, steps))[0]
 
+    tic = time.perf_counter()
     carry = jax.block_until_ready(run(carry, jax.random.PRNGKey(1)))
+    first_s = time.perf_counter() - tic
     tic = time.perf_counter()
     for i in range(repeats):
         carry = run(carry, jax.random.PRNGKey(2 + i))
     jax.block_until_ready(carry)
-    return 1e6 * (time.perf_counter() - tic) / (steps * repeats)
+    return 1e6 * (time.perf_counter() - tic) / (steps * repeats), first_s
 
 
-def profile(scene: str, batch: int, beams: int, steps: int, repeats: int) -> dict[str, float]:
+def profile(scene: str, batch: int, beams: int, steps: int, repeats: int):
+    """Yields (piece, us per batched call, first run s) as each piece is timed, the auto-reset
+    step first, so that a run stopped early still prints the rows it reached."""
     env = envs.make(scene, num_lidar_beams=beams)
     wrapped = envs.AutoReset(env)
     m = env.mjx_model
@@ -115,7 +122,8 @@ def profile(scene: str, batch: int, beams: int, steps: int, repeats: int) -> dic
         f"lidar: {beams} x mjx.ray": (lidar_step, (data, obstacle_xy)),
         "(the two rows' moved poses alone)": (lambda c, k: moved(*c, k), (data, obstacle_xy)),
     }
-    return {name: _time(fn, carry, steps, repeats) for name, (fn, carry) in pieces.items()}
+    for name, (fn, carry) in pieces.items():
+        yield (name, *_time(fn, carry, steps, repeats))
 
 
 def main() -> None:
@@ -128,12 +136,13 @@ def main() -> None:
     args = parser.parse_args()
     print(hardware(f"scene {args.scene}", f"batch {args.batch}"))
     for beams in args.beams:
-        rows = profile(args.scene, args.batch, beams, args.steps, args.repeats)
-        full = rows["auto-reset step"]
-        print(f"\n{beams} beams\n\n| piece | us per batched call | share of the full step |")
-        print("|---|---|---|")
-        for name, us in rows.items():
-            print(f"| {name} | {us:,.0f} | {us / full:.0%} |", flush=True)
+        print(f"\n{beams} beams\n")
+        print("| piece | us per batched call | share of the auto-reset step | first run s |")
+        print("|---|---|---|---|", flush=True)
+        full = None
+        for name, us, first_s in profile(args.scene, args.batch, beams, args.steps, args.repeats):
+            full = full or us  # the auto-reset step comes first
+            print(f"| {name} | {us:,.0f} | {us / full:.0%} | {first_s:.1f} |", flush=True)
 
 
 if __name__ == "__main__":
