@@ -21,6 +21,7 @@ from __future__ import annotations
 import argparse
 import functools
 import math
+import sys
 import time
 
 import brax_reference
@@ -108,6 +109,9 @@ def brax_sac(overrides: dict, env_steps: int, scene: str) -> dict:
 
     def progress(steps, metrics):
         marks.append((time.perf_counter(), steps, metrics.get("training/sps", math.nan)))
+        # on stderr as it comes, so that a run stopped by a timeout still shows how far it got
+        print(f"# Brax SAC, {cfg['num_envs']} envs: {marks[-1][0] - tic:.1f} s, {steps:,} env "
+              f"steps, training/sps {marks[-1][2]:,.0f}", file=sys.stderr, flush=True)  # fmt: skip
 
     tic = time.perf_counter()
     sac.train(
