@@ -9,12 +9,12 @@ the last column is the first run's seconds, compile included), printed as soon a
 the auto-reset step = the env step + the resets of the envs that finished
 (`AutoReset.step_batch`, as the trainers step; the row below it resets every env and keeps the
 finished envs' resets, the way before 0.9); the env step = `n_substeps` physics steps + the
-lidar + rewards and observation. The physics step is split
-further into collision detection (`mjx.collision`) and the rest. The physics rows draw random
-wheel commands, as the env's random actions do; one row holds a constant command instead, to
-show how much earlier the batched solver then stops. The collision and lidar rows move the
-poses they read by up to 0.1 mm on each step, so that XLA cannot hoist them out of the loop
-(before, it did: those two rows timed almost nothing); the last row times that move alone.
+lidar + rewards and observation. The physics step is split further into collision detection
+(`mjx.collision`) and the rest. The physics rows draw random wheel commands, as the env's
+random actions do; one row holds a constant command instead, to show how much earlier the
+batched solver then stops. The collision and lidar rows move the poses they read by up to
+0.1 mm on each step, so that XLA cannot hoist them out of the loop (before, it did: those two
+rows timed almost nothing); the last row times that move alone.
 """
 
 import argparse
