@@ -5,10 +5,10 @@ and the gradient updates, each timed alone at one batch size.
     python benchmarks/train_step_profile.py --num-envs 1024 4096 --algo improved_sac
     python benchmarks/train_step_profile.py --brax --set batch_size=512 grad_updates_per_step=8
 
-A training step (one batched env step, then `grad_updates_per_step` updates) is the sum of
-the rows below it: the env step of the policy's actions (`act + env step`), then `collect`'s
-buffer write, observation statistics and counters (`collect`), then the updates. The last
-two rows time whole training iterations (`train_iteration` with `--steps` steps) with the
+A training step (one batched env step, then `grad_updates_per_step` updates) is the env step
+of the policy's actions (`act + env step`), then `collect`'s buffer write, observation
+statistics and counters (`act + collect`), then the updates. The two `training step` rows
+time whole training iterations (`train_iteration` with `--steps` steps) with the
 preset's updates and with one, so their difference is (updates - 1) updates; the derived lines
 under the table subtract rows. Every row is one jitted lax.scan of `--steps` batched calls
 (compile excluded; the last column is the first run's seconds, compile included), printed as
@@ -171,6 +171,11 @@ def main() -> None:
         if value < 1:
             raise SystemExit(f"{name} must be positive, got {value}")
     values = overrides(args.set)
+    for num_envs in args.num_envs:
+        try:  # a bad size or value: one line naming it, before anything compiles
+            program(args.algo, num_envs, args.steps, args.buffer_size, values)
+        except ValueError as error:
+            raise SystemExit(f"train_step_profile.py: {error}") from None
     print(hardware(f"algo {args.algo}", "preset gpu", f"buffer {args.buffer_size:,}",
                    *(f"{k}={v}" for k, v in values.items())))  # fmt: skip
     for num_envs in args.num_envs:
