@@ -15,6 +15,8 @@
   no argument stays Brax's: SAC's temperature starts at 1 (ours at `init_alpha`, 0.2). The
   hidden activation is ours too (`activation`): Brax's PPO networks default to swish, and
   before 0.7 its PPO ran with swish against our ReLU.
+- `make_sac_step` rebuilds Brax's SAC training step from its pieces, so that
+  benchmarks/train_step_profile.py can time its experience collection and its updates apart.
 Brax's own wrappers (episode counter, auto-reset to the cached first state of each env)
 replace our AutoReset inside its trainers.
 """
