@@ -1,18 +1,22 @@
 """What the benchmark scripts share: the header line that names the hardware (the one
 experiments.py writes, `adasac_jax.report.hardware`), `--set`'s KEY=VALUE parsing into
-train.py's (or another dataclass's) fields, and the scene fields Brax's trainers must see."""
+train.py's (or another dataclass's) fields, the scene fields Brax's trainers must see, and the
+timing loop of the scan-timing scripts."""
 
 from __future__ import annotations
 
 import ast
 import dataclasses
+import time
 
 import jax
 
 from adasac_jax import trainer
 from adasac_jax.report import hardware
 
-__all__ = ["compile_cache", "hardware", "overrides", "scene_overrides", "train_args"]
+__all__ = [
+    "compile_cache", "hardware", "overrides", "scene_overrides", "time_calls", "train_args",
+]  # fmt: skip
 
 
 def compile_cache() -> str:
@@ -52,3 +56,16 @@ def scene_overrides(values: dict) -> dict:
     """The values that are scene fields (train.py passes them to envs.SceneConfig), for the
     env a Brax trainer is given: the preset's `lidar_frames` and what the command changes."""
     return {k: v for k, v in values.items() if k in trainer.SCENE_FIELDS}
+
+
+def time_calls(run, carry, repeats: int) -> tuple[float, float]:
+    """`carry = run(carry, key)` once (compile included), then `repeats` times more with new
+    keys: (seconds per timed call, the first call's seconds)."""
+    tic = time.perf_counter()
+    carry = jax.block_until_ready(run(carry, jax.random.PRNGKey(1)))
+    first_s = time.perf_counter() - tic
+    tic = time.perf_counter()
+    for i in range(repeats):
+        carry = run(carry, jax.random.PRNGKey(2 + i))
+    jax.block_until_ready(carry)
+    return (time.perf_counter() - tic) / repeats, first_s

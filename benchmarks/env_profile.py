@@ -18,11 +18,10 @@ rows timed almost nothing); the last row times that move alone.
 """
 
 import argparse
-import time
 
 import jax
 import jax.numpy as jnp
-from common import hardware
+from common import hardware, time_calls
 from mujoco import mjx
 
 import envs
@@ -36,14 +35,8 @@ def _time(fn, carry, steps: int, repeats: int) -> tuple[float, float]:
     def run(carry, key):
         return jax.lax.scan(lambda c, k: (fn(c, k), None), carry, jax.random.split(key, steps))[0]
 
-    tic = time.perf_counter()
-    carry = jax.block_until_ready(run(carry, jax.random.PRNGKey(1)))
-    first_s = time.perf_counter() - tic
-    tic = time.perf_counter()
-    for i in range(repeats):
-        carry = run(carry, jax.random.PRNGKey(2 + i))
-    jax.block_until_ready(carry)
-    return 1e6 * (time.perf_counter() - tic) / (steps * repeats), first_s
+    per_call_s, first_s = time_calls(run, carry, repeats)
+    return 1e6 * per_call_s / steps, first_s
 
 
 def profile(scene: str, batch: int, beams: int, steps: int, repeats: int):

@@ -20,12 +20,11 @@ default is the config's). Prints a Markdown table with the device named.
 
 import argparse
 import itertools
-import time
 
 import brax_reference
 import jax
 from brax.envs.wrappers import training as brax_wrappers
-from common import hardware
+from common import hardware, time_calls
 from substep_stability import default_solver, solver_pair
 
 import envs
@@ -58,14 +57,8 @@ def measure(
 
         return jax.lax.scan(body, state, jax.random.split(key, steps))[0]
 
-    tic = time.perf_counter()
-    state = jax.block_until_ready(rollout(state, jax.random.PRNGKey(1)))
-    compile_s = time.perf_counter() - tic
-    tic = time.perf_counter()
-    for i in range(repeats):
-        state = rollout(state, jax.random.PRNGKey(2 + i))
-    jax.block_until_ready(state)
-    return batch * steps * repeats / (time.perf_counter() - tic), compile_s
+    per_call_s, compile_s = time_calls(rollout, state, repeats)
+    return batch * steps / per_call_s, compile_s
 
 
 def main() -> None:

@@ -25,11 +25,10 @@ from __future__ import annotations
 import argparse
 import functools
 import itertools
-import time
 
 import jax
 import jax.numpy as jnp
-from common import hardware, overrides, scene_overrides
+from common import hardware, overrides, scene_overrides, time_calls
 
 import envs
 from adasac_jax import parallel, trainer
@@ -48,29 +47,30 @@ def _time(fn, carry, steps: int, repeats: int) -> tuple[float, float]:
 
     # donated, as the trainer donates its state (else each call copies the replay buffer);
     # the pieces share their first carry, so each gets a copy
-    return _clock(jax.jit(run, donate_argnums=0), jax.tree.map(jnp.copy, carry), steps, repeats)
+    return _per_step_us(
+        jax.jit(run, donate_argnums=0), jax.tree.map(jnp.copy, carry), steps, repeats
+    )
 
 
-def _clock(run, carry, steps: int, repeats: int) -> tuple[float, float]:
-    """`run(carry, key) -> carry` (`steps` batched steps a call): microseconds per batched
-    step over `repeats` calls after a first one, and the first call's seconds."""
-    tic = time.perf_counter()
-    carry = jax.block_until_ready(run(carry, jax.random.PRNGKey(1)))
-    first_s = time.perf_counter() - tic
-    tic = time.perf_counter()
-    for i in range(repeats):
-        carry = run(carry, jax.random.PRNGKey(2 + i))
-    jax.block_until_ready(carry)
-    return 1e6 * (time.perf_counter() - tic) / (steps * repeats), first_s
+def _per_step_us(run, carry, steps: int, repeats: int) -> tuple[float, float]:
+    """`run(carry, key) -> carry` of `steps` batched steps: microseconds per batched step, and
+    the first call's seconds."""
+    per_call_s, first_s = time_calls(run, carry, repeats)
+    return 1e6 * per_call_s / steps, first_s
 
 
-def program(algo: str, num_envs: int, steps: int, buffer_size: int, values: dict):
-    """(resolved config, env, algorithm) of the gpu preset with these sizes."""
+def resolved(algo: str, num_envs: int, steps: int, buffer_size: int, values: dict) -> dict:
+    """The gpu preset's config with these sizes, validated (a bad value raises ValueError)."""
     args = trainer.TrainArgs(
         algo=algo, preset="gpu", progress=False, devices=1, num_envs=num_envs,
         steps_per_iteration=steps, buffer_size=buffer_size, **values,
     )  # fmt: skip
-    cfg = trainer.resolve(args)
+    return trainer.resolve(args)
+
+
+def program(algo: str, num_envs: int, steps: int, buffer_size: int, values: dict):
+    """(resolved config, env, algorithm) of the gpu preset with these sizes."""
+    cfg = resolved(algo, num_envs, steps, buffer_size, values)
     env = envs.AutoReset(envs.NavEnv(trainer.scene_config(cfg)))
     return cfg, env, make_algorithm(algo, cfg, env)
 
@@ -121,7 +121,7 @@ def profile(algo: str, num_envs: int, steps: int, repeats: int, buffer_size: int
         train = sac if n == updates else program(algo, num_envs, steps, buffer_size, one)[2]
         iterate = jax.jit(train.train_iteration, donate_argnums=0)
         state = jax.jit(train.init)(jax.random.PRNGKey(0))
-        us, first_s = _clock(functools.partial(_state_only, iterate), state, steps, repeats)
+        us, first_s = _per_step_us(functools.partial(_state_only, iterate), state, steps, repeats)
         yield f"training step, {n} update{'s' * (n > 1)}", us, first_s
 
 
@@ -130,7 +130,7 @@ def brax_profile(num_envs: int, steps: int, repeats: int, buffer_size: int, valu
     same env and preset values (benchmarks/brax_reference.py rebuilds it from Brax's pieces)."""
     import brax_reference
 
-    cfg = program("sac", num_envs, steps, buffer_size, values)[0]
+    cfg = resolved("sac", num_envs, steps, buffer_size, values)
     init, experience, updates = brax_reference.make_sac_step(
         cfg, cfg["scene"], **scene_overrides(cfg)
     )
@@ -173,7 +173,7 @@ def main() -> None:
     values = overrides(args.set)
     for num_envs in args.num_envs:
         try:  # a bad size or value: one line naming it, before anything compiles
-            program(args.algo, num_envs, args.steps, args.buffer_size, values)
+            resolved(args.algo, num_envs, args.steps, args.buffer_size, values)
         except ValueError as error:
             raise SystemExit(f"train_step_profile.py: {error}") from None
     print(hardware(f"algo {args.algo}", "preset gpu", f"buffer {args.buffer_size:,}",
