@@ -183,8 +183,11 @@ def make_dqn(config: DQNConfig, env, shards: Shards = ONE_DEVICE) -> Algorithm:
         q = jnp.take_along_axis(q_net.apply(q_params, obs), batch.action[:, None], axis=-1)[:, 0]
         return losses.td_loss(q, target), q.mean()
 
-    def update(state: DQNState, key) -> tuple[DQNState, dict]:
-        batch = buffer_sample(state.buffer, key, cfg.batch_size, shards)
+    def sample_batch(buffer, key) -> Transition:
+        return buffer_sample(buffer, key, cfg.batch_size, shards)
+
+    def update(state: DQNState, key_batch) -> tuple[DQNState, dict]:
+        _, batch = key_batch  # batch = sample_batch(state.buffer, key)
         loss, q_mean, q_params, opt_state = gradient_step(
             loss_fn, state.q_params, state.opt_state, optimizer, state, batch, shards=shards
         )
@@ -202,7 +205,7 @@ def make_dqn(config: DQNConfig, env, shards: Shards = ONE_DEVICE) -> Algorithm:
         index = explore(greedy(state.policy_params, state.env_state.obs), keys, eps)
         state, step_stats = collect(state.replace(key=key), table[index], index)
         keys = jax.random.split(k_update, cfg.grad_updates_per_step)
-        state, update_metrics = run_updates(update, state, keys)
+        state, update_metrics = run_updates(update, sample_batch, state, keys)
         return state, (step_stats, {**update_metrics, "epsilon": eps})
 
     def train_iteration(state: DQNState) -> tuple[DQNState, dict]:

@@ -56,22 +56,23 @@ def make_collector(
     return collect
 
 
-def run_updates(update: Callable, state, keys: jax.Array) -> tuple:
-    """`lax.scan(update, state, keys)`: one env step's gradient updates, one per key, which
-    sample the buffer that `collect` has just written.
+def run_updates(update: Callable, sample: Callable, state, keys: jax.Array) -> tuple:
+    """One env step's gradient updates, one per key, on the buffer `collect` has just
+    written: `lax.scan(update, state, (keys, batches))` with `update(state, (key, batch))`.
 
-    With a single update XLA drops the scan's loop, fuses the sample's gather with the
-    buffer's dynamic-update-slice, and then copies the buffer's env-written leaves every env
-    step (on the CPU: SAC 5x to 6x slower with a 1M buffer, docs/benchmarks.md). A
-    conditional on the buffer holding something (always true here: collect has just written a
-    row) keeps the gather in a computation of its own, as the loop does for more updates.
+    Every update's batch is drawn before the loop, `sample(buffer, key)` vmapped over the
+    keys: one gather of updates x batch rows instead of one per update (as Brax's SAC samples
+    once per env step). The buffer does not change during the updates, so these are the
+    batches each update would draw itself with its key. The draw and the updates sit in a
+    conditional on the buffer holding something (always true after collect): without it, a
+    gather next to the buffer's dynamic-update-slice is fused with it and XLA copies the
+    buffer's env-written leaves every env step (on the CPU: SAC 5x to 6x slower with a 1M
+    buffer, docs/benchmarks.md).
     """
 
     def updates(state):
-        return jax.lax.scan(update, state, keys)
-
-    if keys.shape[0] > 1:
-        return updates(state)
+        batches = jax.vmap(sample, in_axes=(None, 0))(state.buffer, keys)
+        return jax.lax.scan(update, state, (keys, batches))
 
     def never(state):  # the buffer is empty: unreachable after collect
         shapes = jax.eval_shape(updates, state)[1]

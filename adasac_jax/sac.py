@@ -207,9 +207,12 @@ def make_sac(config: SACConfig, env, shards: Shards = ONE_DEVICE) -> Algorithm:
     def alpha_loss_fn(log_alpha, log_prob, target_entropy):
         return losses.temperature_loss(log_alpha, log_prob, target_entropy), None
 
-    def update(state: SACState, key) -> tuple[SACState, dict]:
-        k_batch, k_critic, k_actor = jax.random.split(key, 3)
-        batch = buffer_sample(state.buffer, k_batch, cfg.batch_size, shards)
+    def sample_batch(buffer, key) -> Transition:
+        return buffer_sample(buffer, jax.random.split(key, 3)[0], cfg.batch_size, shards)
+
+    def update(state: SACState, key_batch) -> tuple[SACState, dict]:
+        key, batch = key_batch  # batch = sample_batch(state.buffer, key)
+        _, k_critic, k_actor = jax.random.split(key, 3)
         c_loss, c_aux, critic_params, critic_opt_state = gradient_step(
             critic_loss_fn, state.critic_params, state.critic_opt_state, critic_opt,
             state, batch, k_critic, shards=shards,
@@ -249,7 +252,7 @@ def make_sac(config: SACConfig, env, shards: Shards = ONE_DEVICE) -> Algorithm:
         action = act(state.policy_params, state.env_state.obs, k_act)
         state, step_stats = collect(state.replace(key=key), action, action)
         keys = jax.random.split(k_update, cfg.grad_updates_per_step)
-        state, update_metrics = run_updates(update, state, keys)
+        state, update_metrics = run_updates(update, sample_batch, state, keys)
         return state, (step_stats, update_metrics)
 
     def train_iteration(state: SACState) -> tuple[SACState, dict]:
