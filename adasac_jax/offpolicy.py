@@ -57,8 +57,9 @@ def make_collector(
 
 
 def run_updates(update: Callable, sample: Callable, state, keys: jax.Array) -> tuple:
-    """One env step's gradient updates, one per key, on the buffer `collect` has just
-    written: `lax.scan(update, state, (keys, batches))` with `update(state, (key, batch))`.
+    """One env step's gradient updates, one per entry of `keys` (its leading axis; an entry
+    may hold several keys), on the buffer `collect` has just written:
+    `lax.scan(update, state, (keys, batches))` with `update(state, (key, batch))`.
 
     Every update's batch is drawn before the loop, `sample(buffer, key)` vmapped over the
     keys: one gather of updates x batch rows instead of one per update (as Brax's SAC samples

@@ -207,12 +207,11 @@ def make_sac(config: SACConfig, env, shards: Shards = ONE_DEVICE) -> Algorithm:
     def alpha_loss_fn(log_alpha, log_prob, target_entropy):
         return losses.temperature_loss(log_alpha, log_prob, target_entropy), None
 
-    def sample_batch(buffer, key) -> Transition:
-        return buffer_sample(buffer, jax.random.split(key, 3)[0], cfg.batch_size, shards)
+    def sample_batch(buffer, keys) -> Transition:
+        return buffer_sample(buffer, keys[0], cfg.batch_size, shards)
 
-    def update(state: SACState, key_batch) -> tuple[SACState, dict]:
-        key, batch = key_batch  # batch = sample_batch(state.buffer, key)
-        _, k_critic, k_actor = jax.random.split(key, 3)
+    def update(state: SACState, keys_batch) -> tuple[SACState, dict]:
+        (_, k_critic, k_actor), batch = keys_batch  # batch = sample_batch(state.buffer, keys)
         c_loss, c_aux, critic_params, critic_opt_state = gradient_step(
             critic_loss_fn, state.critic_params, state.critic_opt_state, critic_opt,
             state, batch, k_critic, shards=shards,
@@ -251,7 +250,10 @@ def make_sac(config: SACConfig, env, shards: Shards = ONE_DEVICE) -> Algorithm:
         key, k_act, k_update = jax.random.split(state.key, 3)
         action = act(state.policy_params, state.env_state.obs, k_act)
         state, step_stats = collect(state.replace(key=key), action, action)
-        keys = jax.random.split(k_update, cfg.grad_updates_per_step)
+        # per update: the keys of its batch, its critic step and its actor step
+        keys = jax.vmap(jax.random.split, in_axes=(0, None))(
+            jax.random.split(k_update, cfg.grad_updates_per_step), 3
+        )
         state, update_metrics = run_updates(update, sample_batch, state, keys)
         return state, (step_stats, update_metrics)
 
