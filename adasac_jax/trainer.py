@@ -500,8 +500,12 @@ def _compiled(program_key: str):
     if devices > 1:
         functions = parallel.data_parallel(algo, parallel.make_mesh(devices))
     init, prefill, iterate = functions
+    # A fresh state committed to its device, as one restored from a checkpoint is: the
+    # iteration then lowers to the same program either way, so a resume in a new process
+    # loads it from the persistent compile cache (before 0.15.4 it compiled it again)
+    committed = None if devices > 1 else jax.sharding.SingleDeviceSharding(jax.devices()[0])
     return (
-        algo, jax.jit(init), jax.jit(prefill, donate_argnums=0),
+        algo, jax.jit(init, out_shardings=committed), jax.jit(prefill, donate_argnums=0),
         jax.jit(iterate, donate_argnums=0),
     )  # fmt: skip
 

@@ -274,8 +274,13 @@ def test_sigkill_during_training_resumes(out):
     killed_at = max(int(p.name) for p in (run / "checkpoints").glob("*") if p.name.isdigit())
     resume = [sys.executable, str(ROOT / "train.py"), "--resume", str(run),
               "--total-env-steps", str(160 + (killed_at + 2) * 80), "--no-progress"]  # fmt: skip
-    result = subprocess.run(resume, env=env, capture_output=True, text=True, timeout=600)
+    # the resume loads the killed run's compiled iteration from the persistent compile cache
+    # (the suite's, conftest.py): before 0.15.4 the restored state, committed to its device
+    # where a fresh one was not, lowered to another program and compiled it again
+    logged = {**env, "JAX_LOG_COMPILES": "1"}
+    result = subprocess.run(resume, env=logged, capture_output=True, text=True, timeout=600)
     assert result.returncode == 0, result.stderr[-2000:]
+    assert "cache hit for 'jit_train_iteration'" in result.stderr, result.stderr[-3000:]
     log = rows(run)
     iterations = [r["iteration"] for r in log]
     assert iterations == list(range(1, len(log) + 1)) and iterations[-1] >= killed_at + 2
