@@ -9,8 +9,10 @@ A training step (one batched env step, then `grad_updates_per_step` updates) is 
 of the policy's actions (`act + env step`), then `collect`'s buffer write, observation
 statistics and counters (`act + collect`), then the updates. The two `training step` rows
 time whole training iterations (`train_iteration` with `--steps` steps) with the
-preset's updates and with one, so their difference is (updates - 1) updates; the derived lines
-under the table subtract rows. Every row is one jitted lax.scan of `--steps` batched calls
+preset's updates and with one, so their difference is (updates - 1) updates; the `train.py's
+program` row times the iteration train.py runs (`trainer.compiled_program`, prefilled, the
+preset's steps per iteration), which train_throughput.py times too; the derived lines under
+the table subtract rows. Every row is one jitted lax.scan of `--steps` batched calls
 (compile excluded; the last column is the first run's seconds, compile included), printed as
 soon as it is timed. The gpu preset's values (`--set` overrides them, as train.py's flags
 do), with a `--buffer-size` replay (200k, as train_throughput.py); no prefill: the buffer
@@ -36,6 +38,7 @@ from adasac_jax.algorithms import make_algorithm
 from adasac_jax.offpolicy import make_collector
 
 FAMILY = ("sac", "improved_sac")
+TRAIN_PY = "train.py's program: prefilled, the preset's steps per iteration"
 
 
 def _time(fn, carry, steps: int, repeats: int) -> tuple[float, float]:
@@ -123,6 +126,21 @@ def profile(algo: str, num_envs: int, steps: int, repeats: int, buffer_size: int
         state = jax.jit(train.init)(jax.random.PRNGKey(0))
         us, first_s = _per_step_us(functools.partial(_state_only, iterate), state, steps, repeats)
         yield f"training step, {n} update{'s' * (n > 1)}", us, first_s
+    yield (TRAIN_PY, *trainer_iteration(algo, num_envs, buffer_size, values, repeats))
+
+
+def trainer_iteration(algo: str, num_envs: int, buffer_size: int, values: dict, repeats: int):
+    """Microseconds per batched step of train.py's own program (trainer.compiled_program:
+    prefilled, the preset's steps per iteration), and its first call's seconds."""
+    args = trainer.TrainArgs(
+        algo=algo, preset="gpu", progress=False, devices=1, num_envs=num_envs,
+        buffer_size=buffer_size, **values,
+    )  # fmt: skip
+    cfg = trainer.resolve(args)
+    _, init, prefill, iterate = trainer.compiled_program(cfg)
+    state = jax.block_until_ready(prefill(init(jax.random.PRNGKey(0))))
+    steps = cfg["steps_per_iteration"]
+    return _per_step_us(functools.partial(_state_only, iterate), state, steps, repeats)
 
 
 def brax_profile(num_envs: int, steps: int, repeats: int, buffer_size: int, values: dict):
@@ -214,6 +232,8 @@ def derive(rows: dict) -> dict:
         out["the rest (training step - act - collect - updates)"] = (
             trained[many] - collect - many * per_update
         )
+    if TRAIN_PY in rows and trained:
+        out["train.py's program - the training step"] = rows[TRAIN_PY] - trained[max(trained)]
     return out
 
 

@@ -27,6 +27,20 @@ def test_slope_collect_and_rest():
     assert derived["the rest (training step - act - collect - updates)"] == pytest.approx(0.0)
 
 
+def test_train_py_program_against_the_training_step():
+    derived = train_step_profile.derive(
+        rows(
+            **{
+                "training step, 4 updates": 6700.0,
+                "training step, 1 update": 5800.0,
+                train_step_profile.TRAIN_PY: 8100.0,
+            }
+        )
+    )
+    # against the preset's updates (the first training row), not the one-update row
+    assert derived["train.py's program - the training step"] == pytest.approx(1400.0)
+
+
 def test_one_training_row_has_no_slope():
     derived = train_step_profile.derive(rows(**{"training step, 1 update": 5800.0}))
     assert list(derived) == ["buffer write + statistics (collect - act - env step)"]
