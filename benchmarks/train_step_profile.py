@@ -62,8 +62,9 @@ def _per_step_us(run, carry, steps: int, repeats: int) -> tuple[float, float]:
     return 1e6 * per_call_s / steps, first_s
 
 
-def resolved(algo: str, num_envs: int, steps: int, buffer_size: int, values: dict) -> dict:
-    """The gpu preset's config with these sizes, validated (a bad value raises ValueError)."""
+def resolved(algo: str, num_envs: int, steps: int | None, buffer_size: int, values: dict) -> dict:
+    """The gpu preset's config with these sizes (`steps` None: the preset's steps per
+    iteration), validated (a bad value raises ValueError)."""
     args = trainer.TrainArgs(
         algo=algo, preset="gpu", progress=False, devices=1, num_envs=num_envs,
         steps_per_iteration=steps, buffer_size=buffer_size, **values,
@@ -132,11 +133,7 @@ def profile(algo: str, num_envs: int, steps: int, repeats: int, buffer_size: int
 def trainer_iteration(algo: str, num_envs: int, buffer_size: int, values: dict, repeats: int):
     """Microseconds per batched step of train.py's own program (trainer.compiled_program:
     prefilled, the preset's steps per iteration), and its first call's seconds."""
-    args = trainer.TrainArgs(
-        algo=algo, preset="gpu", progress=False, devices=1, num_envs=num_envs,
-        buffer_size=buffer_size, **values,
-    )  # fmt: skip
-    cfg = trainer.resolve(args)
+    cfg = resolved(algo, num_envs, None, buffer_size, values)
     _, init, prefill, iterate = trainer.compiled_program(cfg)
     state = jax.block_until_ready(prefill(init(jax.random.PRNGKey(0))))
     steps = cfg["steps_per_iteration"]
