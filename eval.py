@@ -21,6 +21,7 @@ runtime.apply_defaults()  # the same JAX settings as train.py, before JAX starts
 import tyro  # noqa: E402
 
 import envs  # noqa: E402
+from adasac_jax import layouts  # noqa: E402
 from adasac_jax.algorithms import make_algorithm  # noqa: E402
 from adasac_jax.checkpoint import CheckpointError  # noqa: E402
 from adasac_jax.evaluation import markdown_table  # noqa: E402
@@ -47,8 +48,9 @@ class EvalArgs:
     """Evaluate the policy of this checkpoint (an iteration) instead of the final one."""
     stochastic: bool = False
     """Sample actions from the policy instead of taking its deterministic action."""
-    seed: int = 0
-    """Offset of the evaluation seed (the layouts differ per seed, never overlap training)."""
+    split: str = "test"
+    """Layout set: test (held out, what tables report) or validation (for choosing settings);
+    the same layouts for every run (adasac_jax/layouts.py)."""
     random: bool = False
     """Evaluate uniformly random actions on the same test layouts instead (a baseline)."""
     render: int = 0
@@ -69,6 +71,7 @@ def main() -> int:
             raise ValueError(f"render must be non-negative, got {args.render}")
         if args.video_format not in ("gif", "mp4"):
             raise ValueError(f"unknown video format {args.video_format!r}; use gif or mp4")
+        layouts.check_split(args.split)
         if not run.is_dir():
             raise CheckpointError(f"no run directory at {run}")
         cfg = read_config(run)
@@ -86,21 +89,23 @@ def main() -> int:
 
             policy, params = random_policy, None
         result = evaluate_policy(
-            policy, params, scene, args.episodes, cfg["seed"] + args.seed,
-            deterministic=not args.stochastic,
+            policy, params, scene, args.episodes, args.split,
+            deterministic=not (args.stochastic or args.random),
         )  # fmt: skip
+        episodes = result.pop("episodes")
     except (ValueError, CheckpointError) as err:
         print(f"error: {err}", file=sys.stderr)
         return 2
     result.update(
         run=str(run), algo="random" if args.random else cfg["algo"], trained_on=trained_on,
         scene=cfg["scene"],
-        checkpoint=args.checkpoint, deterministic=not args.stochastic, seed=args.seed,
+        checkpoint=args.checkpoint, deterministic=not args.stochastic, split=args.split,
         control_dt=scene.control_dt,
+        episodes={k: v.round(5).tolist() for k, v in episodes.items()},
     )  # fmt: skip
     out = pathlib.Path(args.out) if args.out else run
     out.mkdir(parents=True, exist_ok=True)
-    stem = f"eval_{cfg['scene']}"
+    stem = f"eval_{cfg['scene']}" + ("_validation" if args.split == "validation" else "")
     stem += f"_ckpt{args.checkpoint}" if args.checkpoint is not None else ""
     stem += "_stochastic" if args.stochastic else ""
     who = "uniformly random actions" if args.random else cfg["algo"]
@@ -115,7 +120,7 @@ def main() -> int:
     print(table)
     if args.render:
         try:
-            paths = _render(algo, params, scene, args, out / f"{stem}_videos", cfg["seed"])
+            paths = _render(algo, params, scene, args, out / f"{stem}_videos")
         except Exception as err:  # no GL back end, no ffmpeg
             print(f"error: rendering failed: {err}", file=sys.stderr)
             return 2
@@ -129,14 +134,13 @@ def _write(path: pathlib.Path, text: str) -> None:
     os.replace(tmp, path)
 
 
-def _render(algo, params, scene, args, folder: pathlib.Path, seed: int) -> list[pathlib.Path]:
-    import jax
+def _render(algo, params, scene, args, folder: pathlib.Path) -> list[pathlib.Path]:
 
     from envs import render
 
     env = envs.NavEnv(scene)
     folder.mkdir(parents=True, exist_ok=True)
-    keys = jax.random.split(jax.random.PRNGKey(seed + args.seed + 7_919), args.render)
+    keys = layouts.episode_keys(args.split, args.render)  # the first episodes of the set
     paths = []
     for i, key in enumerate(keys):
         frames = render.render_episode(env, algo.policy, params, key)

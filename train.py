@@ -2,6 +2,7 @@
 
 python train.py --algo improved_sac            # CPU preset on a CPU, GPU preset on a GPU
 python train.py --algo sac --preset paper      # Table 1 of the paper
+python train.py --algo sac --preset paper --seeds 0-9   # ten seeds in one program
 python train.py --resume runs/improved_sac_dynamic_s0
 """
 
@@ -14,29 +15,37 @@ runtime.apply_defaults()  # before JAX starts; variables the user set are left a
 import tyro  # noqa: E402
 
 from adasac_jax.checkpoint import CheckpointError  # noqa: E402
-from adasac_jax.trainer import TrainArgs, TrainingDiverged, train  # noqa: E402
+from adasac_jax.trainer import TrainArgs, TrainingDiverged, train_runs  # noqa: E402
 
 
 def main() -> int:
     args = tyro.cli(TrainArgs)
     try:
-        summary = train(args)
+        outcomes = train_runs(args)
     except TrainingDiverged as err:
-        print(f"error: training stopped: {err}", file=sys.stderr)
+        print(f"\nerror: training stopped: {err}", file=sys.stderr)
         return 3
     except (ValueError, CheckpointError, FileExistsError) as err:
         print(f"error: {err}", file=sys.stderr)
         return 2
-    ev = summary["eval"]
-    print(
-        f"success {ev['success_rate']['value']:.3f} "
-        f"[{ev['success_rate']['low']:.3f}, {ev['success_rate']['high']:.3f}] "
-        f"collision {ev['collision_rate']['value']:.3f} timeout {ev['timeout_rate']['value']:.3f} "
-        f"over {int(ev['episodes']['value'])} test episodes; "
-        f"{summary['env_steps']} env steps, {summary['episodes']} episodes, "
-        f"{summary['wall_time']:.0f} s"
-    )
-    return 0
+    status = 0
+    for outcome in outcomes:
+        if outcome.error is not None:
+            print(f"error: {outcome.run_dir}: training stopped: {outcome.error}", file=sys.stderr)
+            status = 3
+            continue
+        summary = outcome.summary
+        ev = summary["eval"]
+        print(
+            f"{outcome.run_dir}: success {ev['success_rate']['value']:.3f} "
+            f"[{ev['success_rate']['low']:.3f}, {ev['success_rate']['high']:.3f}] "
+            f"collision {ev['collision_rate']['value']:.3f} "
+            f"timeout {ev['timeout_rate']['value']:.3f} "
+            f"over {int(ev['episodes']['value'])} test episodes; "
+            f"{summary['env_steps']} env steps, {summary['episodes']} episodes, "
+            f"{summary['wall_time']:.0f} s"
+        )
+    return status
 
 
 if __name__ == "__main__":

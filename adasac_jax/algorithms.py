@@ -132,6 +132,8 @@ _SAC = {
         tau=0.005,
         init_alpha=0.2,
         learn_alpha=True,
+        lr_mode="paper",
+        lr_window=10,  # one iteration's updates: steps_per_iteration x grad_updates_per_step
     ),
     "cpu": dict(
         num_envs=32,
@@ -150,6 +152,8 @@ _SAC = {
         tau=0.005,
         init_alpha=0.2,
         learn_alpha=True,
+        lr_mode="paper",
+        lr_window=50,  # one iteration's updates: steps_per_iteration x grad_updates_per_step
         activation="swish",
     ),
     "paper": dict(
@@ -165,6 +169,8 @@ _SAC = {
         tau=0.005,
         init_alpha=0.2,
         learn_alpha=False,
+        lr_mode="paper",
+        lr_window=100,  # one iteration's updates: steps_per_iteration x grad_updates_per_step
     ),
     "gpu": dict(
         num_envs=2048,
@@ -185,6 +191,8 @@ _SAC = {
         tau=0.01,
         init_alpha=0.2,
         learn_alpha=True,
+        lr_mode="paper",
+        lr_window=40,  # one iteration's updates: steps_per_iteration x grad_updates_per_step
         # Two scans (0.12): over six seeds improved SAC first reached 90% at 2.18M env steps
         # on average against 2.60M with one, 3.2 to 4.2 points higher from 1.06M to 2.09M and
         # level at 3.11M; plain SAC 2.26M against 2.86M (docs/benchmarks.md). The observation

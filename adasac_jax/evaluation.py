@@ -13,10 +13,13 @@ EVAL_KEYS = ("success", "collision", "timeout", "return", "length", "path_length
 
 
 def make_evaluator(env, policy: Callable, num_episodes: int, deterministic: bool = True):
-    """Returns `evaluate(params, key) -> dict of per-episode arrays`.
+    """Returns `evaluate(params, episode_keys) -> dict of per-episode arrays`.
 
-    `env` is the raw env (no auto-reset): each of `num_episodes` envs plays one episode from
-    its own fresh layout, until it terminates or is truncated; steps after that are ignored.
+    `env` is the raw env (no auto-reset); `episode_keys` is (num_episodes, 2), one key per
+    episode (adasac_jax.layouts.episode_keys): it sets the episode's layout and, for a
+    stochastic policy, its action noise, so an episode's outcome does not depend on how many
+    others run beside it. Every episode plays until it terminates or is truncated; steps
+    after that are ignored.
     """
     if num_episodes < 1:
         raise ValueError(f"num_episodes must be positive, got {num_episodes}")
@@ -24,9 +27,12 @@ def make_evaluator(env, policy: Callable, num_episodes: int, deterministic: bool
     reset = jax.vmap(env.reset)
     step = jax.vmap(env.step)
 
-    def evaluate(params, key) -> dict[str, jax.Array]:
-        k_reset, k_act = jax.random.split(key)
-        state = reset(jax.random.split(k_reset, num_episodes))
+    def act(params, obs, key):  # one episode's sampled action (every policy takes a batch)
+        return policy(params, obs[None], key, False)[0]
+
+    def evaluate(params, episode_keys) -> dict[str, jax.Array]:
+        keys = jax.vmap(jax.random.split)(episode_keys)  # (episodes, 2: reset, act, 2)
+        state = reset(keys[:, 0])
         zeros = jnp.zeros(num_episodes)
         acc = {
             "active": jnp.ones(num_episodes, bool),
@@ -35,9 +41,13 @@ def make_evaluator(env, policy: Callable, num_episodes: int, deterministic: bool
             **{k: zeros for k in ("success", "collision", "timeout", "path_length")},
         }
 
-        def body(carry, key):
+        def body(carry, t):
             state, acc = carry
-            action = policy(params, state.obs, key, deterministic)
+            if deterministic:
+                action = policy(params, state.obs, None, True)
+            else:
+                step_keys = jax.vmap(jax.random.fold_in, in_axes=(0, None))(keys[:, 1], t)
+                action = jax.vmap(act, in_axes=(None, 0, 0))(params, state.obs, step_keys)
             nxt = step(state, action)
             live = acc["active"]
             out = {
@@ -49,7 +59,7 @@ def make_evaluator(env, policy: Callable, num_episodes: int, deterministic: bool
                 out[k] = jnp.where(live & nxt.done, nxt.metrics[k], acc[k])
             return (nxt, out), None
 
-        (_, acc), _ = jax.lax.scan(body, (state, acc), jax.random.split(k_act, max_steps))
+        (_, acc), _ = jax.lax.scan(body, (state, acc), jnp.arange(max_steps))
         return {k: acc[k] for k in EVAL_KEYS}
 
     return evaluate

@@ -4,6 +4,7 @@ and the average converged reward, computed from a run's metrics.jsonl."""
 from __future__ import annotations
 
 import dataclasses
+import gzip
 import json
 import math
 import pathlib
@@ -86,11 +87,17 @@ class Curve:
 
 
 def read_metrics(run_dir: str | pathlib.Path) -> list[dict]:
-    path = pathlib.Path(run_dir) / "metrics.jsonl"
-    if not path.exists():
+    """A run's metrics.jsonl rows (or those of metrics.jsonl.gz, as results/ keeps them)."""
+    run_dir = pathlib.Path(run_dir)
+    path = run_dir / "metrics.jsonl"
+    if path.exists():
+        text = path.read_text()
+    elif path.with_suffix(".jsonl.gz").exists():
+        text = gzip.decompress(path.with_suffix(".jsonl.gz").read_bytes()).decode()
+    else:
         raise FileNotFoundError(f"no metrics.jsonl in {run_dir}")
     rows = []
-    for line in path.read_text().splitlines():
+    for line in text.splitlines():
         try:
             rows.append(json.loads(line))
         except json.JSONDecodeError:  # a line cut by a kill

@@ -1,5 +1,6 @@
-"""Tables 2 and 3 of the paper from finished run directories: multi-seed statistics with
-stratified-bootstrap intervals, IQM and probability of improvement (rliable), and plots."""
+"""Tables 2 and 3 of the paper from finished run directories: per-seed data, means with
+bootstrap intervals (from 5 seeds up), paired comparisons with Holm-corrected p-values, the
+adaptive learning rate's multiplier, and plots."""
 
 from __future__ import annotations
 
@@ -14,36 +15,9 @@ import platform
 
 import numpy as np
 
+from adasac_jax import stats
 from adasac_jax.metrics import ConvergenceRule, convergence, episode_curve, read_metrics
-
-TABLES = {
-    "table2": ("qlearning", "ppo", "sac", "improved_sac"),
-    "table3": ("sac", "sac_ar", "sac_alr", "improved_sac"),
-}
-LABELS = {
-    "qlearning": "Q-learning",
-    "ppo": "PPO",
-    "sac": "SAC",
-    "sac_ar": "SAC + adaptive reward",
-    "sac_alr": "SAC + adaptive LR",
-    "improved_sac": "Improved SAC",
-}
-# The paper's reported values: (success %, convergence episodes, average converged reward).
-PAPER = {
-    "table2": {
-        "qlearning": (78.3, 682, 86.42),
-        "ppo": (85.6, 526, 92.75),
-        "sac": (89.2, 458, 96.38),
-        "improved_sac": (91.0, 328, 102.64),
-    },
-    "table3": {
-        "sac": (89.2, 458, None),
-        "sac_ar": (90.1, 396, None),
-        "sac_alr": (89.7, 362, None),
-        "improved_sac": (91.0, 328, None),
-    },
-}
-REFERENCE = "improved_sac"
+from adasac_jax.tables import PAPER, REFERENCES, TABLES, label
 
 
 def hardware(*details: str) -> str:
@@ -84,172 +58,282 @@ def _version(package: str) -> str:
 
 @dataclasses.dataclass(frozen=True)
 class RunResult:
-    algo: str
+    """One finished run, as a row of the per-run CSV."""
+
+    arm: str
     seed: int
     success: float
     """Test success rate (0..1) of the final deterministic policy."""
     collision: float
-    convergence_episodes: float
-    """NaN when the run did not converge under the rule."""
+    timeout: float
+    test_return: float
+    validation_success: float
+    """Mean success of the last periodic validation evaluations (NaN if none ran)."""
+    success_stochastic: float
+    """Test success with sampled actions (NaN unless the run tested it)."""
+    success_static: float
+    success_dense: float
+    convergence_episodes_success: float
+    """Convergence episodes of the training success curve (NaN: did not converge)."""
+    convergence_episodes_return: float
     converged_reward: float
-    eval_return: float
     env_steps: int
     episodes: int
+    grad_steps: int
     wall_time: float
 
 
-def load_run(run_dir: pathlib.Path, rule: ConvergenceRule) -> RunResult:
+CSV_COLUMNS = tuple(f.name for f in dataclasses.fields(RunResult))
+
+
+def load_run(arm: str, run_dir: pathlib.Path, rule: ConvergenceRule) -> RunResult:
     config = json.loads((run_dir / "config.json").read_text())
     final = json.loads((run_dir / "final.json").read_text())
-    conv = convergence(episode_curve(read_metrics(run_dir)).returns, rule)
-    ev = final["eval"]
+    curve = episode_curve(read_metrics(run_dir))
+    by_return = convergence(curve.returns, rule)
+    by_success = convergence(curve.success, rule)
+
+    def rate(name, key="success_rate"):
+        return final[name][key]["value"] if name in final else math.nan
+
+    def episodes(conv):
+        return math.nan if conv.episodes is None else float(conv.episodes)
+
     return RunResult(
-        algo=config["algo"],
+        arm=arm,
         seed=int(config["seed"]),
-        success=ev["success_rate"]["value"],
-        collision=ev["collision_rate"]["value"],
-        convergence_episodes=math.nan if conv.episodes is None else float(conv.episodes),
-        converged_reward=conv.converged_reward,
-        eval_return=ev["return"]["value"],
+        success=rate("eval"),
+        collision=rate("eval", "collision_rate"),
+        timeout=rate("eval", "timeout_rate"),
+        test_return=rate("eval", "return"),
+        validation_success=final.get("validation", {}).get("success_rate", math.nan),
+        success_stochastic=rate("eval_stochastic"),
+        success_static=rate("eval_static"),
+        success_dense=rate("eval_dense"),
+        convergence_episodes_success=episodes(by_success),
+        convergence_episodes_return=episodes(by_return),
+        converged_reward=by_return.converged_reward,
         env_steps=int(final["env_steps"]),
         episodes=int(final["episodes"]),
+        grad_steps=int(final.get("grad_steps", 0)),
         wall_time=float(final["wall_time"]),
     )
 
 
-def _rliable_estimate(scores, aggregate, reps: int, seed: int) -> tuple[float, float, float]:
-    """Point estimate and 95% stratified-bootstrap interval of `aggregate` over `scores` (a
-    (runs, 1) array, or a pair of them for a comparison), through rliable."""
-    from rliable import library as rly
-
-    np.random.seed(seed)  # rliable draws from numpy's global generator
-    point, interval = rly.get_interval_estimates({"x": scores}, aggregate, reps=reps)
-    low, high = np.ravel(interval["x"])
-    return (float(np.ravel(point["x"])[0]), float(low), float(high))
-
-
-def bootstrap_mean(values: np.ndarray, reps: int = 2000, seed: int = 0) -> tuple[float, ...]:
-    """Mean and 95% percentile-bootstrap interval over runs, through rliable (NaNs dropped)."""
-    from rliable import metrics
-
-    values = np.asarray(values, float)
-    values = values[np.isfinite(values)]
-    if values.size == 0:
-        return (math.nan, math.nan, math.nan)
-    if values.size == 1:
-        return (float(values[0]),) * 3
-    return _rliable_estimate(values[:, None], metrics.aggregate_mean, reps, seed)
+def write_runs_csv(path: pathlib.Path, results: list[RunResult]) -> None:
+    """One row per run: arm, seed, then every metric (NaN written as an empty cell)."""
+    with path.open("w", newline="") as f:
+        writer = csv.writer(f)
+        writer.writerow(CSV_COLUMNS)
+        for r in sorted(results, key=lambda r: (r.arm, r.seed)):
+            values = dataclasses.astuple(r)
+            writer.writerow(["" if isinstance(v, float) and math.isnan(v) else v for v in values])
 
 
-def iqm(values: np.ndarray, reps: int = 2000, seed: int = 0) -> tuple[float, float, float]:
-    """Interquartile mean over runs with its 95% bootstrap interval (rliable)."""
-    from rliable import metrics
-
-    return _rliable_estimate(np.asarray(values, float)[:, None], metrics.aggregate_iqm, reps, seed)
-
-
-def probability_of_improvement(
-    x: np.ndarray, y: np.ndarray, reps: int = 2000, seed: int = 0
-) -> tuple[float, float, float]:
-    """P(a run of x scores higher than a run of y), with a 95% bootstrap interval (rliable)."""
-    from rliable import metrics
-
-    pair = (np.asarray(x, float)[:, None], np.asarray(y, float)[:, None])
-    return _rliable_estimate(pair, metrics.probability_of_improvement, reps, seed)
+METRIC_COLUMNS = (
+    ("success", "test success %", 100.0, 1),
+    ("collision", "collision %", 100.0, 1),
+    ("timeout", "timeout %", 100.0, 1),
+    ("validation_success", "validation success % (last evals)", 100.0, 1),
+    ("success_static", "static %", 100.0, 1),
+    ("success_dense", "dense %", 100.0, 1),
+    ("success_stochastic", "stochastic %", 100.0, 1),
+    ("convergence_episodes_success", "conv. episodes (success)", 1.0, 0),
+    ("convergence_episodes_return", "conv. episodes (return)", 1.0, 0),
+)
+"""(RunResult field, column title, scale, digits) of the main table."""
 
 
-def _fmt(stat: tuple[float, ...], scale: float = 1.0, digits: int = 1) -> str:
-    value, low, high = (scale * v for v in stat)
-    if math.isnan(value):
-        return "n/a"
-    return f"{value:.{digits}f} [{low:.{digits}f}, {high:.{digits}f}]"
+def by_arm(results: list[RunResult]) -> dict[str, list[RunResult]]:
+    out: dict[str, list[RunResult]] = {}
+    for r in results:
+        out.setdefault(r.arm, []).append(r)
+    return out
 
 
-def build_table(table: str, results: list[RunResult], reps: int = 2000) -> tuple[str, list[dict]]:
-    """Markdown and CSV rows of one table over the runs of its algorithms."""
-    algos = [a for a in TABLES[table] if any(r.algo == a for r in results)]
-    by_algo = {a: [r for r in results if r.algo == a] for a in algos}
-    rows = []
-    for algo in algos:
-        runs = by_algo[algo]
-        success = np.array([r.success for r in runs])
-        conv = np.array([r.convergence_episodes for r in runs])
-        row = {
-            "algorithm": algo,
-            "seeds": len(runs),
-            "success": bootstrap_mean(success, reps),
-            "success_iqm": iqm(success, reps),
-            "collision": bootstrap_mean(np.array([r.collision for r in runs]), reps),
-            "converged_runs": int(np.isfinite(conv).sum()),
-            "convergence_episodes": bootstrap_mean(conv, reps),
-            "converged_reward": bootstrap_mean(np.array([r.converged_reward for r in runs]), reps),
-            "env_steps": float(np.mean([r.env_steps for r in runs])),
-            "wall_time": float(np.mean([r.wall_time for r in runs])),
-        }
-        if REFERENCE in by_algo and algo != REFERENCE:
-            ref = np.array([r.success for r in by_algo[REFERENCE]])
-            row["p_improvement"] = probability_of_improvement(ref, success, reps)
-        rows.append(row)
+def build_table(table: str, results: list[RunResult]) -> str:
+    """The main table: one row per arm, mean over seeds [95% bootstrap interval] per metric
+    (n/a below 5 seeds), converged runs, IQM of test success and the paper's numbers."""
+    groups = by_arm(results)
+    arms = [a for a in TABLES[table] if a in groups]
+    head = ["arm", "seeds", *[c[1] for c in METRIC_COLUMNS], "IQM test success %",
+            "converged (success / return)", "env steps", "grad updates",
+            "P(improved SAC > this)", "paper: success %, "
+            "conv. episodes, reward"]  # fmt: skip
+    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    for arm in arms:
+        runs = groups[arm]
+        cells = [label(arm), str(len(runs))]
+        for field, _, scale, digits in METRIC_COLUMNS:
+            values = [getattr(r, field) for r in runs]
+            estimate = stats.mean_estimate(values)
+            cells.append(estimate.text(scale, digits))
+        iqm = stats.iqm_estimate([r.success for r in runs])
+        cells.append(iqm.text(100.0) if iqm.n >= stats.MIN_SEEDS else stats.NOT_ENOUGH)
+        conv_s = sum(np.isfinite(r.convergence_episodes_success) for r in runs)
+        conv_r = sum(np.isfinite(r.convergence_episodes_return) for r in runs)
+        cells.append(f"{conv_s} / {conv_r} of {len(runs)}")
+        cells.append(f"{np.mean([r.env_steps for r in runs]):,.0f}")
+        cells.append(f"{np.mean([r.grad_steps for r in runs]):,.0f}")
+        reference = groups.get("improved_sac")
+        if arm == "improved_sac" or reference is None:
+            cells.append("")
+        else:
+            p = stats.probability_of_improvement([r.success for r in reference],
+                                                 [r.success for r in runs])  # fmt: skip
+            cells.append(p.text(1.0, 2) if p.interval else stats.NOT_ENOUGH)
+        paper = PAPER.get(arm)
+        cells.append(", ".join("n/a" if v is None else str(v) for v in paper) if paper else "")
+        lines.append("| " + " | ".join(cells) + " |")
+    return "\n".join(lines)
 
-    paper = PAPER[table]
-    head = ("| algorithm | seeds | success % | IQM success % | collision % | converged runs | "
-            "convergence episodes | avg converged reward | env steps | wall s | "
-            "P(improved SAC > this) | paper: success %, conv. episodes, reward |")  # fmt: skip
-    lines = [head, "|" + "---|" * 12]
-    for row in rows:
-        p = paper.get(row["algorithm"])
-        p_text = ", ".join("n/a" if v is None else str(v) for v in p) if p else ""
-        lines.append(
-            f"| {LABELS[row['algorithm']]} | {row['seeds']} | {_fmt(row['success'], 100)} | "
-            f"{_fmt(row['success_iqm'], 100)} | {_fmt(row['collision'], 100)} | "
-            f"{row['converged_runs']}/{row['seeds']} | {_fmt(row['convergence_episodes'], 1, 0)} | "
-            f"{_fmt(row['converged_reward'], 1, 2)} | {row['env_steps']:,.0f} | "
-            f"{row['wall_time']:,.0f} | {_fmt(row.get('p_improvement', (math.nan,) * 3), 1, 2)} | "
-            f"{p_text} |"
-        )
-    flat = []
-    for row in rows:
-        out = {"algorithm": row["algorithm"], "seeds": row["seeds"]}
-        for key, value in row.items():
-            if isinstance(value, tuple):
-                out.update({key: value[0], f"{key}_low": value[1], f"{key}_high": value[2]})
-            elif key not in out:
-                out[key] = value
-        flat.append(out)
-    return "\n".join(lines), flat
+
+COMPARED = (
+    ("success", "test success", 100.0, " points"),
+    ("convergence_episodes_success", "convergence episodes (success)", 1.0, " episodes"),
+)
+
+
+def comparisons(table: str, results: list[RunResult], field: str = "success") -> list:
+    """Every arm of the table against each reference arm on `field`, Holm-corrected over
+    the table's comparisons."""
+    groups = by_arm(results)
+    values = {a: {r.seed: getattr(r, field) for r in runs} for a, runs in groups.items()}
+    out = []
+    for reference in REFERENCES:
+        if reference not in groups:
+            continue
+        for arm in TABLES[table]:
+            if arm == reference or arm not in groups:
+                continue
+            if reference == "improved_sac" and arm == "sac":
+                continue  # the pair improved_sac vs sac is compared once, against SAC
+            out.append(stats.compare(arm, reference, values[arm], values[reference]))
+    return stats.corrected(out)
+
+
+def comparison_table(table: str, results: list[RunResult]) -> str:
+    lines = []
+    for field, title, scale, unit in COMPARED:
+        rows = comparisons(table, results, field)
+        if not rows:
+            continue
+        lines += [f"Paired differences in {title} (arm minus reference, same seeds), p-values "
+                  f"Holm-corrected over the {len(rows)} comparisons:", "",
+                  "| arm | reference | seeds | difference [95% CI] | Welch p (Holm) | "
+                  "Mann-Whitney p (Holm) | verdict |", "|---|---|---|---|---|---|---|"]  # fmt: skip
+        for c in rows:
+            lines.append(
+                f"| {label(c.arm)} | {label(c.reference)} | {c.n} | "
+                f"{c.difference.text(scale, 1)}{unit} | {_p(c.welch_p)} ({_p(c.welch_p_holm)}) | "
+                f"{_p(c.mann_whitney_p)} ({_p(c.mann_whitney_p_holm)}) | {c.verdict} |"
+            )
+        lines.append("")
+    return "\n".join(lines)
+
+
+def _p(p: float) -> str:
+    return "n/a" if math.isnan(p) else f"{p:.3g}"
+
+
+def sensitivity_table(arm_dirs: dict[str, list[pathlib.Path]], bands=(0.2, 0.3),
+                      window: int = 100) -> str:  # fmt: skip
+    """Convergence episodes (training success) under other bands than the table's 0.1: a
+    sensitivity check, not the reported number (the band was fixed before looking)."""
+    lines = ["| arm | " + " | ".join(f"band {b}: converged, mean episodes" for b in bands) + " |",
+             "|" + "---|" * (len(bands) + 1)]  # fmt: skip
+    for arm, dirs in arm_dirs.items():
+        cells = [label(arm)]
+        for band in bands:
+            rule = ConvergenceRule(window=window, band=band).validate()
+            eps = [convergence(episode_curve(read_metrics(d)).success, rule).episodes
+                   for d in dirs]  # fmt: skip
+            done = [e for e in eps if e is not None]
+            cells.append(f"{len(done)}/{len(eps)}, "
+                         f"{np.mean(done):.0f}" if done else f"0/{len(eps)}, n/a")  # fmt: skip
+        lines.append("| " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
+def learning_rate_summary(arm_dirs: dict[str, list[pathlib.Path]]) -> str:
+    """Quantiles of the adaptive multiplier eta_t / eta_0 over every logged iteration of every
+    seed, and the fraction of ratios clipped or forced to 1, for the arms that adapt it."""
+    lines = ["| arm | iterations | p5 | p25 | p50 | p75 | p95 | ratios clipped | forced to 1 |",
+             "|---|---|---|---|---|---|---|---|---|"]  # fmt: skip
+    found = False
+    for arm, dirs in arm_dirs.items():
+        multipliers, ratios, clipped, forced = [], 0, 0, 0
+        for d in dirs:
+            rows = read_metrics(d)
+            multipliers += [r["lr_multiplier"] for r in rows if "lr_multiplier" in r]
+            if rows and "lr/ratios" in rows[-1]:
+                ratios += rows[-1]["lr/ratios"]
+                clipped += rows[-1]["lr/clipped"]
+                forced += rows[-1]["lr/forced"]
+        if not ratios:
+            continue
+        found = True
+        q = stats.quantiles(multipliers)
+        lines.append(f"| {label(arm)} | {len(multipliers):,} | "
+                     + " | ".join(f"{q[k]:.3f}" for k in ("p5", "p25", "p50", "p75", "p95"))
+                     + f" | {clipped / ratios:.1%} | {forced / ratios:.1%} |")  # fmt: skip
+    return "\n".join(lines) if found else ""
+
+
+def mean_adaptive_weights(run_dirs: list[pathlib.Path]) -> tuple[float, float, float]:
+    """The time-average of the logged adaptive weights (weight/w1..w3) over every iteration
+    of the runs, normalised to sum to 1 (sac_fixed_avg's fixed weights)."""
+    sums, count = np.zeros(3), 0
+    for d in run_dirs:
+        for r in read_metrics(d):
+            if all(f"weight/w{i}" in r for i in (1, 2, 3)):
+                sums += [r["weight/w1"], r["weight/w2"], r["weight/w3"]]
+                count += 1
+    if count == 0:
+        raise ValueError(f"no logged adaptive weights in {', '.join(map(str, run_dirs))}")
+    weights = sums / sums.sum()
+    return tuple(float(round(w, 4)) for w in weights[:2]) + (float(round(1 - sum(
+        round(w, 4) for w in weights[:2]), 4)),)  # fmt: skip
 
 
 def claims(results: list[RunResult]) -> list[str]:
-    """Our numbers for the paper's two headline claims."""
-
-    def mean_of(algo, field):
-        values = np.array([getattr(r, field) for r in results if r.algo == algo], float)
-        values = values[np.isfinite(values)]
-        return float(values.mean()) if values.size else math.nan
-
-    mean = {a: mean_of(a, "success") for a in LABELS}
-    conv = {a: mean_of(a, "convergence_episodes") for a in LABELS}
-    lines = []
-    if np.isfinite(mean["improved_sac"]) and np.isfinite(mean["qlearning"]):
-        diff = 100 * (mean["improved_sac"] - mean["qlearning"])
-        lines.append(f"- Success rate, improved SAC minus Q-learning: {diff:+.1f} points "
-                     "(paper: +12.7).")  # fmt: skip
-    if np.isfinite(conv["improved_sac"]) and np.isfinite(conv["sac"]):
-        change = 100 * (conv["improved_sac"] - conv["sac"]) / conv["sac"]
-        lines.append(f"- Convergence episodes, improved SAC vs SAC: {change:+.1f}% "
-                     "(paper: -28.3%), over converged runs only.")  # fmt: skip
-    else:
-        lines.append("- Convergence episodes, improved SAC vs SAC: not comparable (a method "
-                     "has no converged run under the rule).")  # fmt: skip
+    """The paper's claims, claim by claim: what it states, what we measured, the verdict."""
+    groups = by_arm(results)
+    values = {a: {r.seed: r.success for r in runs} for a, runs in groups.items()}
+    conv = {a: {r.seed: r.convergence_episodes_success for r in runs} for a, runs in groups.items()}
+    pairs = [("improved_sac", "qlearning"), ("improved_sac", "ppo"), ("improved_sac", "sac"),
+             ("sac_ar", "sac"), ("sac_alr", "sac"), ("sac_fixed_avg", "sac"),
+             ("improved_sac", "sac_fixed_avg")]  # fmt: skip
+    rows = [stats.compare(a, b, values[a], values[b]) for a, b in pairs
+            if a in values and b in values]  # fmt: skip
+    conv_rows = [stats.compare("improved_sac", b, conv["improved_sac"], conv[b])
+                 for b in ("sac", "qlearning") if "improved_sac" in conv and b in conv]  # fmt: skip
+    family = stats.corrected(rows + conv_rows)
+    paper_diff = {("improved_sac", "qlearning"): "+12.7 points", ("improved_sac", "ppo"):
+                  "+5.4 points", ("improved_sac", "sac"): "+1.8 points", ("sac_ar", "sac"):
+                  "+0.9 points", ("sac_alr", "sac"): "+0.5 points"}  # fmt: skip
+    lines = [f"Claims tested ({len(family)} comparisons, Holm-corrected together):", ""]
+    for c in family[: len(rows)]:
+        said = paper_diff.get((c.arm, c.reference), "not in the paper (our control)")
+        lines.append(f"- Test success, {label(c.arm)} minus {label(c.reference)}: paper "
+                     f"{said}; measured {c.difference.text(100.0)} points over {c.n} seeds, "
+                     f"Welch p = {_p(c.welch_p_holm)} (Holm): **{_verdict_word(c)}**.")  # fmt: skip
+    for c in family[len(rows) :]:
+        ref_mean = np.nanmean(list(conv[c.reference].values())) if conv[c.reference] else math.nan
+        pct = 100 * c.difference.value / ref_mean if ref_mean else math.nan
+        said = "-28.3%" if c.reference == "sac" else "-51.9%"
+        lines.append(f"- Convergence episodes (training success), {label(c.arm)} vs "
+                     f"{label(c.reference)}: paper {said}; measured {c.difference.text(1.0, 0)} "
+                     f"episodes ({pct:+.1f}% of {label(c.reference)}'s mean) over the {c.n} "
+                     f"seeds where both converged, Welch p = {_p(c.welch_p_holm)} (Holm): "
+                     f"**{_verdict_word(c)}**.")  # fmt: skip
     return lines
 
 
-def write_csv(path: pathlib.Path, rows: list[dict]) -> None:
-    keys = sorted({k for row in rows for k in row}, key=lambda k: (k != "algorithm", k))
-    with path.open("w", newline="") as f:
-        writer = csv.DictWriter(f, fieldnames=keys)
-        writer.writeheader()
-        writer.writerows(rows)
+def _verdict_word(c: stats.Comparison) -> str:
+    if c.verdict in ("higher", "lower"):
+        return f"{label(c.arm)} {c.verdict}"
+    return c.verdict
 
 
 def plot_curves(table: str, run_dirs: dict[str, list[pathlib.Path]], path: pathlib.Path,
@@ -285,7 +369,7 @@ def plot_curves(table: str, run_dirs: dict[str, list[pathlib.Path]], path: pathl
             low, high = np.percentile(boot, [2.5, 97.5], axis=0)
             for col, (xlabel, x) in enumerate(xs.items()):
                 ax = axes[row, col]
-                ax.plot(x, mean, label=f"{LABELS[algo]} ({len(curves)} seeds)")
+                ax.plot(x, mean, label=f"{label(algo)} ({len(curves)} seeds)")
                 ax.fill_between(x, low, high, alpha=0.2)
                 ax.set_xlabel(xlabel)
                 ax.set_ylabel(f"training {'return' if key == 'returns' else 'success'} "
@@ -297,22 +381,29 @@ def plot_curves(table: str, run_dirs: dict[str, list[pathlib.Path]], path: pathl
     plt.close(fig)
 
 
-def plot_bars(rows: list[dict], path: pathlib.Path) -> None:
-    """Final test success rate per algorithm with its bootstrap interval."""
+def plot_bars(table: str, results: list[RunResult], path: pathlib.Path) -> None:
+    """Final test success per arm: every seed as a dot, the mean as a bar, its 95% bootstrap
+    interval from 5 seeds up."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, ax = plt.subplots(figsize=(6, 4))
-    names = [LABELS[r["algorithm"]] for r in rows]
-    value = np.array([100 * r["success"] for r in rows])
-    low = np.array([100 * r["success_low"] for r in rows])
-    high = np.array([100 * r["success_high"] for r in rows])
-    ax.bar(names, value, yerr=[value - low, high - value], capsize=4)
-    ax.set_ylabel("test success rate (%), mean over seeds, 95% CI")
+    groups = by_arm(results)
+    arms = [a for a in TABLES[table] if a in groups]
+    fig, ax = plt.subplots(figsize=(7, 4))
+    for x, arm in enumerate(arms):
+        values = 100 * np.array([r.success for r in groups[arm]])
+        estimate = stats.mean_estimate(values)
+        ax.bar(x, estimate.value, color="C0", alpha=0.5)
+        if estimate.interval is not None:
+            low, high = estimate.interval
+            ax.errorbar(x, estimate.value, [[estimate.value - low], [high - estimate.value]],
+                        color="k", capsize=4)  # fmt: skip
+        ax.scatter(np.full(values.size, x), values, color="k", s=8, zorder=3)
+    ax.set_xticks(range(len(arms)), [label(a) for a in arms], rotation=20, ha="right")
+    ax.set_ylabel("test success rate (%): seeds, mean, 95% CI")
     ax.set_ylim(0, 100)
-    ax.tick_params(axis="x", rotation=20)
     fig.tight_layout()
     fig.savefig(path, dpi=80)
     plt.close(fig)

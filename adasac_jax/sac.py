@@ -23,10 +23,11 @@ from flax import struct
 
 from adasac_jax import config_checks, losses
 from adasac_jax.adaptive_lr import (
+    LR_MODES,
     AdaptiveLRConfig,
     AdaptiveLRState,
     adaptive_lr_init,
-    adaptive_lr_update,
+    adaptive_lr_observe,
 )
 from adasac_jax.agent import Algorithm, PolicyParams
 from adasac_jax.buffer import BufferState, Transition, buffer_init, buffer_rows, buffer_sample
@@ -54,6 +55,12 @@ class SACConfig:
     learn_alpha: bool = True
     adaptive_lr: bool = False
     adaptive_lr_config: AdaptiveLRConfig = AdaptiveLRConfig()
+    lr_mode: str = "paper"
+    """Reading of the loss-ratio rate: "paper" (eta_0 * ratio) or "compounding"
+    (eta_{t-1} * ratio); see adasac_jax/adaptive_lr.py."""
+    lr_window: int = 0
+    """Gradient updates per loss ratio (a multiple of grad_updates_per_step); 0 takes one
+    training iteration's updates (steps_per_iteration * grad_updates_per_step)."""
     normalize_obs: bool = True
     # Initial values of the traced hyperparameters (SACHyperparams).
     actor_lr: float = 3e-4
@@ -73,7 +80,19 @@ class SACConfig:
                                         "tau")  # fmt: skip
         config_checks.in_unit_interval(self, "gamma")
         config_checks.replay(self)
+        if self.lr_mode not in LR_MODES:
+            raise ValueError(f"lr_mode must be one of {', '.join(LR_MODES)}, got {self.lr_mode!r}")
+        if self.lr_window < 0 or self.lr_window % self.grad_updates_per_step:
+            raise ValueError(
+                f"lr_window must be 0 or a positive multiple of grad_updates_per_step "
+                f"({self.grad_updates_per_step}), got {self.lr_window}"
+            )
         return self
+
+    @property
+    def lr_window_updates(self) -> int:
+        """Gradient updates per loss ratio."""
+        return self.lr_window or self.steps_per_iteration * self.grad_updates_per_step
 
 
 @struct.dataclass
@@ -126,6 +145,7 @@ def make_sac(config: SACConfig, env, shards: Shards = ONE_DEVICE) -> Algorithm:
     alpha_opt = optax.inject_hyperparams(optax.adam)(learning_rate=cfg.alpha_lr)
     target_entropy = -float(action_size) if cfg.target_entropy is None else cfg.target_entropy
     reset_batch = jax.vmap(env.reset)
+    lr_cfg = cfg.adaptive_lr_config.replace(mode=cfg.lr_mode)
 
     def observe(stats, obs):
         return normalize(stats if cfg.normalize_obs else None, obs)
@@ -255,6 +275,16 @@ def make_sac(config: SACConfig, env, shards: Shards = ONE_DEVICE) -> Algorithm:
             jax.random.split(k_update, cfg.grad_updates_per_step), 3
         )
         state, update_metrics = run_updates(update, sample_batch, state, keys)
+        if cfg.adaptive_lr:
+            losses_now = shards.mean(update_metrics["loss/actor"])  # the same on every device
+            lr = adaptive_lr_observe(lr_cfg, state.lr, losses_now, cfg.lr_window_updates)
+            opt_state = state.actor_opt_state
+            hyperparams = {
+                **opt_state.hyperparams,
+                "learning_rate": state.hyper.actor_lr * lr.multiplier,
+            }
+            opt_state = opt_state._replace(hyperparams=hyperparams)
+            state = state.replace(lr=lr, actor_opt_state=opt_state)
         return state, (step_stats, update_metrics)
 
     def train_iteration(state: SACState) -> tuple[SACState, dict]:
@@ -263,25 +293,20 @@ def make_sac(config: SACConfig, env, shards: Shards = ONE_DEVICE) -> Algorithm:
         )
         metrics = shards.mean({k: v.mean() for k, v in update_metrics.items()})
         metrics.update(summarise_steps(step_stats, shards))
-        lr = state.lr
-        actor_opt_state = state.actor_opt_state
-        if cfg.adaptive_lr:
-            lr = adaptive_lr_update(cfg.adaptive_lr_config, lr, metrics["loss/actor"])
-            hyperparams = {
-                **actor_opt_state.hyperparams,
-                "learning_rate": state.hyper.actor_lr * lr.multiplier,
-            }
-            actor_opt_state = actor_opt_state._replace(hyperparams=hyperparams)
         counters = state.counters.replace(
             iteration=state.counters.iteration + 1,
             grad_steps=state.counters.grad_steps
             + cfg.steps_per_iteration * cfg.grad_updates_per_step,
         )
-        state = state.replace(lr=lr, actor_opt_state=actor_opt_state, counters=counters)
+        state = state.replace(counters=counters)
+        lr = state.lr
         metrics.update(
             {
                 "lr_multiplier": lr.multiplier,
-                "actor_lr": actor_opt_state.hyperparams["learning_rate"],
+                "lr/ratios": lr.ratios,
+                "lr/clipped": lr.clipped,
+                "lr/forced": lr.forced,
+                "actor_lr": state.actor_opt_state.hyperparams["learning_rate"],
                 "env_steps": counters.env_steps,
                 "episodes": counters.episodes,
                 "grad_steps": counters.grad_steps,

@@ -8,6 +8,7 @@ import functools
 import json
 import os
 import pathlib
+import sys
 import threading
 import time
 from typing import Literal
@@ -18,7 +19,7 @@ import numpy as np
 from tqdm import tqdm
 
 import envs
-from adasac_jax import parallel
+from adasac_jax import layouts, parallel, seeds
 from adasac_jax.algorithms import (
     ALGORITHMS,
     TRAIN_FIELDS,
@@ -30,8 +31,6 @@ from adasac_jax.algorithms import (
 )
 from adasac_jax.checkpoint import Checkpointer, CheckpointError
 from adasac_jax.evaluation import make_evaluator, summarise
-
-EVAL_SEED_OFFSET = 1_000_003  # evaluation keys come from seeds no training run derives
 
 
 class TrainingDiverged(RuntimeError):
@@ -55,7 +54,10 @@ class TrainArgs:
     """auto picks gpu when JAX sees a GPU and cpu otherwise; paper is Table 1 of the paper;
     smoke runs in seconds (tests, trying the pipeline)."""
     seed: int = 0
-    """Seed of the networks, the layouts and the exploration."""
+    """Seed of the networks, the training layouts and the exploration (0 .. 2**31 - 1)."""
+    seeds: tuple[str, ...] | None = None
+    """Train several seeds in one program (the seed a batch axis): a range 0-9, or a list
+    0 3 7 (mixed: 0-4 9). Each seed gets its own run directory <name>_s<seed>."""
     num_envs: int | None = None
     """Parallel envs stepped together."""
     total_episodes: int | None = None
@@ -82,6 +84,12 @@ class TrainArgs:
     """SAC, Q-learning: Polyak factor of the target networks."""
     actor_lr: float | None = None
     """SAC: initial policy learning rate eta_0."""
+    lr_mode: str | None = None
+    """SAC with the adaptive rate (sac_alr, improved_sac): paper (eta_0 * L_cur / L_pre) or
+    compounding (eta_{t-1} * L_cur / L_pre); docs/adaptive_lr.md."""
+    lr_window: int | None = None
+    """SAC with the adaptive rate: gradient updates per loss ratio (a multiple of
+    grad_updates_per_step; 0: one iteration's updates)."""
     critic_lr: float | None = None
     """SAC: learning rate of the twin critics."""
     alpha_lr: float | None = None
@@ -136,6 +144,9 @@ class TrainArgs:
     discrete_angular: tuple[float, ...] | None = None
     """Q-learning: angular commands of its discrete action set, in [-1, 1]. Default: the
     scene's, -1, -0.5, 0, 0.5, 1 (15 actions with the linear default)."""
+    reward_weights: tuple[float, float, float] | None = None
+    """Fixed reward weights (w1, w2, w3) of the distance, obstacle and smoothness terms
+    (envs.RewardConfig; default the scene's 0.5, 0.3, 0.2). Only with fixed weighting."""
     devices: int | None = None
     """Devices to split the envs, the replay buffer and each batch over (data parallelism;
     num_envs and batch_size must divide by it). Default: every device JAX sees."""
@@ -147,7 +158,18 @@ class TrainArgs:
     process_id: int | None = None
     """Multi-host: this process's index (with --coordinator-address)."""
     eval_episodes: int = 100
-    """Deterministic test episodes at the end, on fresh layouts never used in training."""
+    """Deterministic episodes at the end on the held-out test layouts (adasac_jax/layouts.py)."""
+    eval_every: int = 0
+    """Iterations between evaluations on the validation layouts during training (0: none);
+    logged in metrics.jsonl as validation/<metric>."""
+    validation_episodes: int = 100
+    """Episodes of each periodic validation evaluation."""
+    validation_last: int = 3
+    """final.json reports the mean of the last this-many validation evaluations."""
+    robustness_scenes: tuple[str, ...] = ()
+    """Also test the final policy on these scenes' test layouts (for example static dense)."""
+    stochastic_eval: bool | None = None
+    """Also test the final policy with sampled actions (default: on for PPO only)."""
     checkpoint_every: int = 20
     """Iterations between checkpoints (one is always written at the end)."""
     checkpoint_buffer: bool = True
@@ -156,8 +178,9 @@ class TrainArgs:
     """Parent folder of run directories."""
     name: str | None = None
     """Run directory name (default: <algo>_<scene>_s<seed>)."""
-    resume: str | None = None
-    """Run directory to continue from its latest checkpoint (its saved config is used)."""
+    resume: tuple[str, ...] | None = None
+    """Run directories to continue from their latest checkpoints (their saved configs are
+    used); several directories of one program (seeds) continue in one program."""
     progress: bool = True
     """Show a progress bar."""
 
@@ -185,7 +208,15 @@ def resolve(args: TrainArgs) -> dict:
         seed=args.seed,
         normalize_obs=args.normalize_obs,
         obstacle_contacts=args.obstacle_contacts,
+        reward_weights=None if args.reward_weights is None else tuple(args.reward_weights),
         eval_episodes=args.eval_episodes,
+        eval_every=args.eval_every,
+        validation_episodes=args.validation_episodes,
+        validation_last=args.validation_last,
+        robustness_scenes=tuple(args.robustness_scenes),
+        stochastic_eval=(
+            family(args.algo) == "ppo" if args.stochastic_eval is None else args.stochastic_eval
+        ),
         checkpoint_every=args.checkpoint_every,
         checkpoint_buffer=args.checkpoint_buffer,
         devices=jax.device_count() if args.devices is None else args.devices,
@@ -231,9 +262,14 @@ def validate(cfg: dict) -> None:
     for key in ("total_episodes", "total_env_steps"):
         if cfg[key] is not None and cfg[key] < 1:
             raise ValueError(f"{key} must be positive, got {cfg[key]}")
-    for key in ("eval_episodes", "checkpoint_every"):
+    for key in ("eval_episodes", "checkpoint_every", "validation_episodes", "validation_last"):
         if cfg[key] < 1:
             raise ValueError(f"{key} must be positive, got {cfg[key]}")
+    if cfg["eval_every"] < 0:
+        raise ValueError(f"eval_every must be 0 (off) or positive, got {cfg['eval_every']}")
+    layouts.check_seed(cfg["seed"])
+    for name in cfg["robustness_scenes"]:
+        envs.default_config(name)
     if cfg.get("algo") not in ALGORITHMS:
         raise ValueError(f"unknown algorithm {cfg.get('algo')!r} in the run's config")
     check_devices(cfg["algo"], cfg, cfg["devices"])
@@ -247,13 +283,19 @@ SCENE_FIELDS = ("obstacle_contacts", "lidar_frames", *DISCRETE_FIELDS)
 """The TrainArgs fields that are envs.SceneConfig fields."""
 
 
-def scene_config(cfg: dict) -> envs.SceneConfig:
-    scene = envs.default_config(cfg["scene"])
+def scene_config(cfg: dict, scene_name: str | None = None) -> envs.SceneConfig:
+    """The run's scene (or, with `scene_name`, another scene with the run's settings)."""
+    scene = envs.default_config(scene_name or cfg["scene"])
     weighting = "adaptive" if switches(cfg["algo"]).adaptive_reward else "fixed"
-    return scene.replace(
-        reward=dataclasses.replace(scene.reward, weighting=weighting),
-        **{key: cfg[key] for key in SCENE_FIELDS},
-    ).validate()
+    reward = dataclasses.replace(scene.reward, weighting=weighting)
+    weights = cfg.get("reward_weights")
+    if weights is not None:
+        if weighting == "adaptive":
+            raise ValueError(f"--reward-weights sets fixed weights; {cfg['algo']} adapts them")
+        if len(weights) != 3:
+            raise ValueError(f"reward_weights must be three numbers w1 w2 w3, got {weights!r}")
+        reward = dataclasses.replace(reward, w1=weights[0], w2=weights[1], w3=weights[2])
+    return scene.replace(reward=reward, **{key: cfg[key] for key in SCENE_FIELDS}).validate()
 
 
 def read_config(run_dir: str | pathlib.Path) -> dict:
@@ -271,8 +313,26 @@ def read_config(run_dir: str | pathlib.Path) -> dict:
         cfg.setdefault("discrete_angular", (-1.0, -0.5, 0.0, 0.5, 1.0))
         for key in DISCRETE_FIELDS:
             cfg[key] = tuple(cfg[key])
+        migrate_config(cfg)
     except (json.JSONDecodeError, KeyError, TypeError) as err:
         raise CheckpointError(f"{path} is corrupt ({type(err).__name__}: {err})") from err
+    return cfg
+
+
+def migrate_config(cfg: dict) -> dict:
+    """Fills the settings a run directory written before they existed lacks, with the values
+    those runs used (in place; returns `cfg`)."""
+    cfg.setdefault("reward_weights", None)
+    if cfg["reward_weights"] is not None:
+        cfg["reward_weights"] = tuple(cfg["reward_weights"])
+    cfg.setdefault("eval_every", 0)
+    cfg.setdefault("validation_episodes", 100)
+    cfg.setdefault("validation_last", 3)
+    cfg["robustness_scenes"] = tuple(cfg.get("robustness_scenes", ()))
+    cfg.setdefault("stochastic_eval", family(cfg["algo"]) == "ppo")
+    if family(cfg["algo"]) == "sac":
+        cfg.setdefault("lr_mode", "paper")
+        cfg.setdefault("lr_window", cfg["steps_per_iteration"] * cfg["grad_updates_per_step"])
     return cfg
 
 
@@ -347,13 +407,45 @@ def _read_metrics(path: pathlib.Path, up_to_iteration: int) -> list[dict]:
     return rows
 
 
-def open_run(args: TrainArgs) -> tuple[pathlib.Path, dict, bool]:
-    """Returns (run_dir, resolved config, resuming); creates the directory for a new run."""
-    if args.resume is not None:
-        run_dir = pathlib.Path(args.resume)
-        if not (run_dir / "config.json").exists():
-            raise CheckpointError(f"no run to resume at {run_dir} (missing config.json)")
-        cfg = read_config(run_dir)
+def parse_seeds(tokens: tuple[str, ...] | list[str]) -> list[int]:
+    """Seeds from tokens such as ("0-9",) or ("0", "3", "7"); a ValueError names a bad one."""
+    seeds = []
+    for token in tokens:
+        for part in str(token).replace(",", " ").split():
+            try:
+                if "-" in part.strip("-"):
+                    low, high = (int(x) for x in part.split("-", 1))
+                    if high < low:
+                        raise ValueError
+                    seeds.extend(range(low, high + 1))
+                else:
+                    seeds.append(int(part))
+            except ValueError:
+                raise ValueError(f"bad seed {part!r}: use a number or a range like 0-9") from None
+    if not seeds:
+        raise ValueError("no seeds given")
+    if len(set(seeds)) != len(seeds):
+        raise ValueError(f"a seed is given twice in {' '.join(map(str, tokens))}")
+    for seed in seeds:
+        layouts.check_seed(seed)
+    return seeds
+
+
+def run_name(args: TrainArgs, cfg: dict, several: bool) -> str:
+    """A new run's directory name: --name (with _s<seed> for one of several seeds), else
+    <algo>_<scene>_s<seed>."""
+    if args.name is None:
+        return f"{cfg['algo']}_{cfg['scene']}_s{cfg['seed']}"
+    return f"{args.name}_s{cfg['seed']}" if several else args.name
+
+
+def open_resume(run_dir: str | pathlib.Path, args: TrainArgs | None = None) -> dict:
+    """The saved config of a run to continue, with the budgets of `args` where set."""
+    run_dir = pathlib.Path(run_dir)
+    if not (run_dir / "config.json").exists():
+        raise CheckpointError(f"no run to resume at {run_dir} (missing config.json)")
+    cfg = read_config(run_dir)
+    if args is not None:
         for key in ("total_episodes", "total_env_steps"):  # a resume may extend the budget
             if getattr(args, key) is not None:
                 cfg[key] = getattr(args, key)
@@ -362,20 +454,54 @@ def open_run(args: TrainArgs) -> tuple[pathlib.Path, dict, bool]:
                 f"{run_dir} was trained on {cfg['devices']} device(s); resume it with "
                 f"--devices {cfg['devices']}, not {args.devices}"
             )
-        validate(cfg)
-        check_available_devices(cfg)
-        return run_dir, cfg, True
-    cfg = resolve(args)
-    run_dir = pathlib.Path(args.out) / (args.name or f"{cfg['algo']}_{cfg['scene']}_s{cfg['seed']}")
+    validate(cfg)
+    check_available_devices(cfg)
+    return cfg
+
+
+def create_runs(out: str | pathlib.Path, cfgs: list[dict], names: list[str]) -> list:
+    """Creates the run directories of new runs (config.json in each); refuses before creating
+    any if one exists. Returns [(run_dir, cfg, resuming=False)]."""
+    dirs = [pathlib.Path(out) / name for name in names]
     if is_writer():
-        if run_dir.exists():
-            raise FileExistsError(
-                f"run directory {run_dir} already exists; pass --resume {run_dir} or another --name"
-            )
-        run_dir.mkdir(parents=True)
-        _atomic_write(run_dir / "config.json", json.dumps(cfg, indent=2).encode())
+        for run_dir in dirs:
+            if run_dir.exists():
+                raise FileExistsError(
+                    f"run directory {run_dir} already exists; pass --resume {run_dir} or "
+                    "another --name"
+                )
+        for run_dir, cfg in zip(dirs, cfgs, strict=True):
+            run_dir.mkdir(parents=True)
+            _atomic_write(run_dir / "config.json", json.dumps(cfg, indent=2).encode())
     parallel.sync_processes("run directory created")
-    return run_dir, cfg, False
+    return [(run_dir, cfg, False) for run_dir, cfg in zip(dirs, cfgs, strict=True)]
+
+
+def open_runs(args: TrainArgs) -> list[tuple[pathlib.Path, dict, bool]]:
+    """[(run_dir, resolved config, resuming)] of the runs `args` asks for: the directories
+    of --resume, or new ones (one per seed of --seeds, else --seed)."""
+    if args.resume is not None:
+        dirs = [args.resume] if isinstance(args.resume, str | pathlib.Path) else args.resume
+        if not dirs:
+            raise ValueError("--resume needs a run directory")
+        return [(pathlib.Path(d), open_resume(d, args), True) for d in dirs]
+    base = resolve(args)
+    if args.seeds is None:
+        return create_runs(args.out, [base], [run_name(args, base, False)])
+    if args.seed != 0:
+        raise ValueError(f"--seed {args.seed} and --seeds both given; use --seeds alone")
+    seeds = parse_seeds(args.seeds)
+    cfgs = [{**base, "seed": seed} for seed in seeds]
+    return create_runs(args.out, cfgs, [run_name(args, c, len(seeds) > 1) for c in cfgs])
+
+
+def open_run(args: TrainArgs) -> tuple[pathlib.Path, dict, bool]:
+    """Returns (run_dir, resolved config, resuming) of a one-seed run; creates the directory
+    of a new run."""
+    runs = open_runs(args)
+    if len(runs) != 1:
+        raise ValueError(f"{len(runs)} runs given where one was expected")
+    return runs[0]
 
 
 def is_writer() -> bool:
@@ -384,94 +510,331 @@ def is_writer() -> bool:
     return jax.process_index() == 0
 
 
-def train(args: TrainArgs) -> dict:
-    """Runs (or resumes) training and the final evaluation; returns the final summary."""
-    parallel.initialize_distributed(args.coordinator_address, args.num_processes, args.process_id)
-    run_dir, cfg, resuming = open_run(args)
-    writer = is_writer()
-    scene = scene_config(cfg)
-    algo, init, prefill, iterate = compiled_program(cfg)
-    checkpointer = Checkpointer(run_dir, with_buffer=cfg["checkpoint_buffer"])
-    metrics_path = run_dir / "metrics.jsonl"
-    state = init(jax.random.PRNGKey(cfg["seed"]))
-    wall_offset = 0.0
-    if resuming and checkpointer.latest_step() is not None:
-        state, had_buffer = checkpointer.restore(state)
-        compiling = compile_ahead(iterate, state)
-        if not had_buffer:  # refill a replay buffer that was not saved (identity for PPO)
-            state = prefill(state)
-        rows = _read_metrics(metrics_path, int(state.counters.iteration))
-        wall_offset = rows[-1]["wall_time"] if rows else 0.0
-        if writer:
-            _atomic_write(metrics_path, "".join(json.dumps(r) + "\n" for r in rows).encode())
-    else:
-        if writer:
-            metrics_path.unlink(missing_ok=True)
-        compiling = compile_ahead(iterate, state)
-        state = prefill(state)
-    iterate = compiling.result()
-    host_params = jax.device_get(state.policy_params)  # the final evaluation's argument
-    compile_evaluation(algo.policy, host_params, scene, cfg["eval_episodes"], cfg["seed"])
+@dataclasses.dataclass
+class RunOutcome:
+    """How one seed of a training program ended: its summary, or why it stopped."""
 
-    start = time.perf_counter() - wall_offset
-    total = cfg["total_env_steps"] or cfg["total_episodes"]
-    unit = "env_steps" if cfg["total_env_steps"] else "episodes"
+    run_dir: pathlib.Path
+    seed: int
+    summary: dict | None
+    error: str | None = None
+
+
+def train(args: TrainArgs) -> dict:
+    """Runs (or resumes) one seed's training and the final evaluation; returns the final
+    summary. TrainingDiverged if a loss or parameter became non-finite."""
+    if args.seeds is not None and len(parse_seeds(args.seeds)) > 1:
+        raise ValueError("train() runs one seed; use train_runs() for several")
+    if args.resume is not None and not isinstance(args.resume, str) and len(args.resume) > 1:
+        raise ValueError("train() resumes one run; use train_runs() for several")
+    (outcome,) = train_runs(args)
+    if outcome.error is not None:
+        raise TrainingDiverged(outcome.error)
+    return outcome.summary
+
+
+def train_runs(args: TrainArgs) -> list[RunOutcome]:
+    """Runs (or resumes) every run `args` asks for as one program (the seeds a batch axis)."""
+    parallel.initialize_distributed(args.coordinator_address, args.num_processes, args.process_id)
+    return train_group(open_runs(args), progress=args.progress)
+
+
+SAME_IN_A_GROUP = ("eval_episodes", "eval_every", "validation_episodes", "validation_last",
+                   "robustness_scenes", "stochastic_eval", "checkpoint_buffer")  # fmt: skip
+"""Settings, beside the program's, that every seed of a multi-seed program shares."""
+
+
+def check_group(runs: list[tuple[pathlib.Path, dict, bool]]) -> None:
+    """A ValueError unless the runs can train as one program."""
+    if not runs:
+        raise ValueError("no runs to train")
+    first_dir, first, _ = runs[0]
+    for run_dir, cfg, _ in runs[1:]:
+        if _program_key(cfg) != _program_key(first):
+            differ = sorted(k for k in set(cfg) | set(first)
+                            if k not in _NOT_IN_PROGRAM and cfg.get(k) != first.get(k))  # fmt: skip
+            raise ValueError(f"{run_dir} and {first_dir} train different programs "
+                             f"({', '.join(differ)} differ); train them separately")  # fmt: skip
+        for key in SAME_IN_A_GROUP:
+            if cfg[key] != first[key]:
+                raise ValueError(f"{run_dir} and {first_dir} differ in {key}; train them "
+                                 "separately")  # fmt: skip
+    seeds = [cfg["seed"] for _, cfg, _ in runs]
+    if len(set(seeds)) != len(seeds):
+        raise ValueError(f"a seed appears twice among {', '.join(map(str, seeds))}")
+    if len(runs) > 1 and first["devices"] > 1:
+        raise ValueError(f"several seeds train in one program on one device; pass --devices 1 "
+                         f"(got devices={first['devices']})")  # fmt: skip
+    if len(runs) > 1 and not first["checkpoint_buffer"]:
+        raise ValueError("several seeds in one program need --checkpoint-buffer (a resume "
+                         "cannot refill one seed's replay buffer alone)")  # fmt: skip
+
+
+def _take(state, i: int, n: int):
+    """Seed i's state of a program of n seeds (the state itself when n is 1)."""
+    return state if n == 1 else seeds.take(state, i)
+
+
+def _put(state, i: int, n: int, seed_state):
+    return seed_state if n == 1 else seeds.put(state, i, seed_state)
+
+
+def _seed_values(metrics: dict, i: int, n: int) -> dict:
+    return {k: (np.asarray(v)[i] if n > 1 else np.asarray(v)).item() for k, v in metrics.items()}
+
+
+def train_group(runs: list[tuple[pathlib.Path, dict, bool]], progress: bool = True) -> list:
+    """Trains the runs (new or resumed, one seed each) of one program together and evaluates
+    them; returns a RunOutcome per run. With several seeds the whole training state has a
+    leading seed axis: a seed whose budget is reached (or that diverged) is masked, taking
+    no env step and no update, while the others go on."""
+    check_group(runs)
+    n = len(runs)
+    writer = is_writer()
+    cfg0 = runs[0][1]
+    scene = scene_config(cfg0)
+    algo, init, prefill, iterate = seed_program(cfg0, n)
+    dirs = [run_dir for run_dir, _, _ in runs]
+    cfgs = [cfg for _, cfg, _ in runs]
+    checkpointers = [Checkpointer(d, with_buffer=cfg0["checkpoint_buffer"]) for d in dirs]
+    keys = [jax.random.PRNGKey(cfg["seed"]) for cfg in cfgs]
+    state = init(keys[0] if n == 1 else jax.numpy.stack(keys))
+    fresh = np.ones(n, bool)
+    offsets = np.zeros(n)
+    for i, (run_dir, _, resuming) in enumerate(runs):
+        metrics_path = run_dir / "metrics.jsonl"
+        rows = []
+        if resuming and checkpointers[i].latest_step() is not None:
+            seed_state, had_buffer = checkpointers[i].restore(_take(state, i, n))
+            state = _put(state, i, n, seed_state)
+            fresh[i] = not had_buffer  # refill a replay buffer that was not saved (n == 1)
+            rows = _read_metrics(metrics_path, int(seed_state.counters.iteration))
+            offsets[i] = rows[-1]["wall_time"] if rows else 0.0
+            if writer:
+                _atomic_write(metrics_path, "".join(json.dumps(r) + "\n" for r in rows).encode())
+        elif writer:
+            metrics_path.unlink(missing_ok=True)
+
+    def iteration_args(state, mask):  # one seed: compiled_program's iterate(state)
+        return (state,) if n == 1 else (state, jax.numpy.asarray(mask))
+
+    compiling = compile_ahead(iterate, *iteration_args(state, np.ones(n, bool)))
+    if fresh.any():
+        state = prefill(state, jax.numpy.asarray(fresh))
+    iterate = compiling.result()
+    # the evaluators compile on threads while training runs, for arguments of the keys'
+    # types: no test key is drawn before training ends
+    one_params = _take(state.policy_params, 0, n)
+    counts = [cfg0["eval_episodes"]] + [cfg0["validation_episodes"]] * bool(cfg0["eval_every"])
+    for count in counts:
+        evaluator = _compiled_evaluator(algo.policy, scene, count, True)
+        compile_ahead(evaluator, one_params, jax.numpy.zeros((count, 2), jax.numpy.uint32))
+
+    every = cfg0["eval_every"]
+    start = time.perf_counter() - offsets
+    unit = "env_steps" if cfg0["total_env_steps"] else "episodes"
+    budgets = [cfg["total_env_steps"] or cfg["total_episodes"] for cfg in cfgs]
+    host = [jax.device_get(_take(state.counters, i, n)) for i in range(n)]
+    done = np.array([budget_reached(cfg, c) for cfg, c in zip(cfgs, host, strict=True)])
+    diverged: list[str | None] = [None] * n
     bar = tqdm(
-        total=total, unit=unit.replace("_", " "), disable=not (args.progress and writer),
+        total=sum(budgets), unit=unit.replace("_", " "), disable=not (progress and writer),
         smoothing=0.1,
     )  # fmt: skip
-    bar.update(min(int(getattr(state.counters, unit)), total))
-    with metrics_path.open("a") if writer else open(os.devnull, "w") as log:
-        while not budget_reached(cfg, state.counters):
-            before = int(state.counters.env_steps)
+    count = [min(int(getattr(c, unit)), b) for c, b in zip(host, budgets, strict=True)]
+    bar.update(sum(count))
+    logs = [(d / "metrics.jsonl").open("a") if writer else open(os.devnull, "w") for d in dirs]
+    last_rows: list[dict | None] = [None] * n
+    try:
+        while not all(done[i] or diverged[i] for i in range(n)):
+            mask = np.array([not (done[i] or diverged[i]) for i in range(n)])
+            before = [int(c.env_steps) for c in host]
             tic = time.perf_counter()
-            state, metrics = iterate(state)
-            metrics = {k: np.asarray(v).item() for k, v in jax.device_get(metrics).items()}
-            bad = [
-                k.split("/", 1)[1] for k, v in metrics.items() if k.startswith("finite/") and not v
-            ]
-            if bad:
-                raise TrainingDiverged(
-                    f"non-finite {', '.join(bad)} at iteration {metrics['iteration']}; "
-                    f"the last good checkpoint in {checkpointer.directory} is kept"
-                )
-            row = {k: v for k, v in metrics.items() if not k.startswith("finite/")}
-            row["wall_time"] = time.perf_counter() - start
-            row["env_steps_per_s"] = (row["env_steps"] - before) / (time.perf_counter() - tic)
-            log.write(json.dumps(row) + "\n")
-            log.flush()
-            bar.update(min(int(row[unit]), total) - bar.n)
+            state, metrics = iterate(*iteration_args(state, mask))
+            metrics = jax.device_get(metrics)
+            elapsed = time.perf_counter() - tic
+            rows = {}
+            for i in np.nonzero(mask)[0]:
+                values = _seed_values(metrics, i, n)
+                bad = [k.split("/", 1)[1] for k, v in values.items()
+                       if k.startswith("finite/") and not v]  # fmt: skip
+                if bad:
+                    diverged[i] = (
+                        f"non-finite {', '.join(bad)} at iteration {values['iteration']}; "
+                        f"the last good checkpoint in {checkpointers[i].directory} is kept"
+                    )
+                    if n == 1:
+                        raise TrainingDiverged(diverged[i])
+                    print(f"\nwarning: seed {cfgs[i]['seed']} stopped: {diverged[i]}",
+                          file=sys.stderr, flush=True)  # fmt: skip
+                    if writer:
+                        _atomic_write(dirs[i] / "diverged.json",
+                                      json.dumps({"error": diverged[i]}).encode())  # fmt: skip
+                    continue
+                row = {k: v for k, v in values.items() if not k.startswith("finite/")}
+                row["wall_time"] = time.perf_counter() - start[i]
+                row["env_steps_per_s"] = (row["env_steps"] - before[i]) / elapsed
+                rows[i] = row
+            if every and any(r["iteration"] % every == 0 for r in rows.values()):
+                result = evaluate_seeds(algo.policy, state.policy_params, scene,
+                                        _keys("validation", cfg0), True, n)  # fmt: skip
+                for i, row in rows.items():
+                    if row["iteration"] % every == 0:
+                        row.update(validation_row({k: _take(v, i, n) for k, v in result.items()}))
+            for i, row in rows.items():
+                logs[i].write(json.dumps(row) + "\n")
+                logs[i].flush()
+                last_rows[i] = row
+                host[i] = jax.device_get(_take(state.counters, i, n))
+                done[i] = budget_reached(cfgs[i], host[i])
+                if row["iteration"] % cfgs[i]["checkpoint_every"] == 0:
+                    checkpointers[i].save(row["iteration"], _take(state, i, n))
+            new_count = [min(int(getattr(c, unit)), b) for c, b in zip(host, budgets, strict=True)]
+            bar.update(sum(new_count) - sum(count))
+            count = new_count
             bar.set_postfix(
-                success=f"{row['episode/success']:.2f}",
-                ret=f"{row['episode/return']:.1f}",
-                sps=f"{row['env_steps_per_s']:.0f}",
+                success=_mean_text([r and r["episode/success"] for r in last_rows], 2),
+                ret=_mean_text([r and r["episode/return"] for r in last_rows], 1),
+                sps=f"{sum(r['env_steps_per_s'] for r in rows.values()):.0f}",
                 refresh=False,
             )
-            if row["iteration"] % cfg["checkpoint_every"] == 0:
-                checkpointer.save(row["iteration"], state)
-    bar.close()
-    iteration = int(state.counters.iteration)
-    if checkpointer.latest_step() != iteration:
-        checkpointer.save(iteration, state)
-    checkpointer.close()
+    finally:
+        bar.close()
+        for log in logs:
+            log.close()
+    outcomes = []
+    finished = [i for i in range(n) if diverged[i] is None]
+    for i in range(n):
+        if diverged[i] is None:
+            iteration = int(host[i].iteration)
+            if checkpointers[i].latest_step() != iteration:
+                checkpointers[i].save(iteration, _take(state, i, n))
+        checkpointers[i].close()
     params = jax.device_get(state.policy_params)  # replicated over devices: one host copy
     if writer:
-        _atomic_write(run_dir / "policy.msgpack", policy_bytes(cfg["algo"], params))
+        for i in finished:
+            policy = _take(params, i, n)
+            _atomic_write(dirs[i] / "policy.msgpack", policy_bytes(cfgs[i]["algo"], policy))
+    tests = final_tests(algo.policy, params, cfg0, n)
+    for i in range(n):
+        if diverged[i] is not None:
+            outcomes.append(RunOutcome(dirs[i], cfgs[i]["seed"], None, diverged[i]))
+            continue
+        summary, episodes = {}, {}
+        for name, result in tests.items():
+            seed_episodes = {k: _take(v, i, n) for k, v in result.items()}
+            summary[name] = summarise(seed_episodes)
+            episodes[name] = {k: np.asarray(v).round(5).tolist() for k, v in seed_episodes.items()}
+        rows = _read_metrics(dirs[i] / "metrics.jsonl", int(host[i].iteration))
+        summary.update(
+            validation=last_validations(rows, cfg0["validation_last"]),
+            env_steps=int(host[i].env_steps),
+            episodes=int(host[i].episodes),
+            iterations=int(host[i].iteration),
+            grad_steps=int(host[i].grad_steps),
+            wall_time=time.perf_counter() - start[i],
+            seeds_in_program=n,
+            version=_package_version(),
+            commit=source_commit(),
+        )
+        if writer:
+            _atomic_write(dirs[i] / "test_episodes.json", json.dumps(episodes).encode())
+            _atomic_write(dirs[i] / "final.json", json.dumps(summary, indent=2).encode())
+        outcomes.append(RunOutcome(dirs[i], cfgs[i]["seed"], summary))
+    return outcomes
 
-    summary = evaluate_policy(algo.policy, params, scene, cfg["eval_episodes"], cfg["seed"])
-    summary.update(
-        env_steps=int(state.counters.env_steps),
-        episodes=int(state.counters.episodes),
-        iterations=iteration,
-        wall_time=time.perf_counter() - start,
-    )
-    if writer:
-        _atomic_write(run_dir / "final.json", json.dumps(summary, indent=2).encode())
-    return summary
+
+def _mean_text(values: list, digits: int) -> str:
+    """The mean of the finite values, or nan (the bar's text for seeds' latest rows)."""
+    finite = [v for v in values if v is not None and np.isfinite(v)]
+    return f"{np.mean(finite):.{digits}f}" if finite else "nan"
 
 
-_NOT_IN_PROGRAM = ("total_episodes", "total_env_steps", "eval_episodes", "checkpoint_every",
-                   "checkpoint_buffer", "seed", "preset")  # fmt: skip
+@functools.lru_cache(maxsize=1)
+def source_commit() -> str | None:
+    """The git commit of the source tree this package runs from ("+dirty" if it has
+    uncommitted changes); outside a git checkout, $ADASAC_SOURCE_COMMIT (for a copy of the
+    tree made without .git), else None."""
+    import subprocess
+
+    root = pathlib.Path(__file__).resolve().parents[1]
+    try:
+        head = subprocess.run(["git", "rev-parse", "HEAD"], cwd=root, capture_output=True,
+                              text=True, timeout=10, check=True).stdout.strip()  # fmt: skip
+        status = ["git", "status", "--porcelain", "--untracked-files=no"]
+        dirty = subprocess.run(status, cwd=root, capture_output=True, text=True, timeout=10)
+        dirty = dirty.stdout
+    except (OSError, subprocess.SubprocessError):
+        return os.environ.get("ADASAC_SOURCE_COMMIT") or None
+    return head + ("+dirty" if dirty.strip() else "")
+
+
+def _package_version() -> str:
+    import importlib.metadata
+
+    try:
+        return importlib.metadata.version("adasac_jax")
+    except importlib.metadata.PackageNotFoundError:
+        return "unknown"
+
+
+VALIDATION_METRICS = ("success", "collision", "timeout", "return")
+"""Per-episode values whose mean each periodic validation logs as validation/<name>."""
+
+
+def validation_row(episodes: dict) -> dict:
+    """metrics.jsonl's validation/<metric> entries of one validation evaluation."""
+    return {f"validation/{k}": float(np.mean(episodes[k])) for k in VALIDATION_METRICS}
+
+
+def last_validations(rows: list[dict], last: int) -> dict:
+    """Mean of the last `last` periodic validation evaluations in a run's metric rows (an
+    empty dict when there were none)."""
+    evaluated = [r for r in rows if "validation/success" in r]
+    if not evaluated:
+        return {}
+    tail = evaluated[-last:]
+    out = {f"{k}_rate" if k != "return" else k: float(np.mean([r[f"validation/{k}"] for r in tail]))
+           for k in VALIDATION_METRICS}  # fmt: skip
+    out.update(evaluations=len(tail), iterations=[r["iteration"] for r in tail])
+    return out
+
+
+def final_tests(policy, params, cfg: dict, n: int) -> dict:
+    """Per-episode results of the final policies (one or n seeds) on the test layouts: `eval`
+    (the run's scene, deterministic), `eval_stochastic` (if set), and `eval_<scene>` for each
+    robustness scene. Every seed plays the same layouts."""
+    keys = _keys("test", cfg)
+    jobs = [("eval", None, True)]
+    if cfg["stochastic_eval"]:
+        jobs.append(("eval_stochastic", None, False))
+    jobs += [(f"eval_{name}", name, True) for name in cfg["robustness_scenes"]]
+    results = {}
+    for name, scene_name, deterministic in jobs:
+        scene = scene_config(cfg, scene_name)
+        results[name] = evaluate_seeds(policy, params, scene, keys, deterministic, n)
+    return results
+
+
+def evaluate_seeds(policy, params, scene, keys, deterministic: bool, n: int) -> dict:
+    """Per-episode results of one (n = 1) or n seeds' policies on the episodes of `keys`,
+    the seeds one after another through the one-seed evaluator (one compile; the episodes of
+    a seed are batched already). With n > 1 every array has a leading seed axis."""
+    evaluator = _compiled_evaluator(policy, scene, keys.shape[0], deterministic)
+    evaluate = compile_ahead(evaluator, _take(params, 0, n), keys).result()
+    per_seed = [jax.device_get(evaluate(_take(params, i, n), keys)) for i in range(n)]
+    if n == 1:
+        return per_seed[0]
+    return {k: np.stack([r[k] for r in per_seed]) for k in per_seed[0]}
+
+
+def _keys(split: str, cfg: dict) -> jax.Array:
+    episodes = cfg["eval_episodes"] if split == "test" else cfg["validation_episodes"]
+    return layouts.episode_keys(split, episodes)
+
+
+_NOT_IN_PROGRAM = ("total_episodes", "total_env_steps", "checkpoint_every", "seed", "preset",
+                   *SAME_IN_A_GROUP)  # fmt: skip
 
 
 def _program_key(cfg: dict) -> dict:
@@ -510,6 +873,30 @@ def _compiled(program_key: str):
     )  # fmt: skip
 
 
+def seed_program(cfg: dict, num_seeds: int):
+    """(algorithm, init(keys), prefill(state, fresh), iterate(state, active)) of `num_seeds`
+    seeds of one program, jitted: with one seed compiled_program's functions (prefill's mask
+    unused, iterate(state) without one), with several the same functions vmapped over a
+    leading seed axis. `fresh` (bool per seed)
+    picks the seeds prefill fills; `active` the seeds an iteration advances: the others keep
+    their state (no env step, no update, no counter moves)."""
+    return _seed_program(json.dumps(_program_key(cfg), sort_keys=True), num_seeds)
+
+
+@functools.lru_cache(maxsize=PROGRAMS_KEPT)
+def _seed_program(program_key: str, num_seeds: int):
+    algo, init, prefill, iterate = _compiled(program_key)
+    if num_seeds == 1:
+        return algo, init, lambda state, fresh: prefill(state), iterate
+
+    batch = seeds.batch_seeds(algo)
+    committed = jax.sharding.SingleDeviceSharding(jax.devices()[0])
+    return (
+        algo, jax.jit(batch.init, out_shardings=committed),
+        jax.jit(batch.prefill, donate_argnums=0), jax.jit(batch.train_iteration, donate_argnums=0),
+    )  # fmt: skip
+
+
 _EXECUTABLES: dict = {}
 _EXECUTABLES_LOCK = threading.RLock()  # a done callback may run on the compile thread
 _COMPILER = concurrent.futures.ThreadPoolExecutor(max_workers=2, thread_name_prefix="compile")
@@ -545,21 +932,20 @@ def _compiled_evaluator(policy, scene: envs.SceneConfig, episodes: int, determin
 
 
 def compile_evaluation(
-    policy, params, scene: envs.SceneConfig, episodes: int, seed: int, deterministic: bool = True
-) -> concurrent.futures.Future:
-    """The evaluator of evaluate_policy(...) with these arguments, compiling on a thread (train()
-    starts it with the first iteration, so that it compiles while training runs)."""
+    policy, params, scene: envs.SceneConfig, episodes: int, split: str = "test",
+    deterministic: bool = True,
+) -> concurrent.futures.Future:  # fmt: skip
+    """The evaluator of evaluate_policy(...) with these arguments, compiling on a thread."""
     evaluator = _compiled_evaluator(policy, scene, episodes, deterministic)
-    return compile_ahead(evaluator, params, _evaluation_key(seed))
-
-
-def _evaluation_key(seed: int) -> jax.Array:
-    return jax.random.PRNGKey(seed + EVAL_SEED_OFFSET)
+    return compile_ahead(evaluator, params, layouts.episode_keys(split, episodes))
 
 
 def evaluate_policy(
-    policy, params, scene: envs.SceneConfig, episodes: int, seed: int, deterministic: bool = True
-) -> dict:
-    """`episodes` test episodes on fresh layouts from keys no training run derives."""
-    evaluate = compile_evaluation(policy, params, scene, episodes, seed, deterministic).result()
-    return {"eval": summarise(jax.device_get(evaluate(params, _evaluation_key(seed))))}
+    policy, params, scene: envs.SceneConfig, episodes: int, split: str = "test",
+    deterministic: bool = True,
+) -> dict:  # fmt: skip
+    """`episodes` episodes of the layout set `split` (adasac_jax/layouts.py): the summary
+    under "eval" and the per-episode values under "episodes"."""
+    evaluate = compile_evaluation(policy, params, scene, episodes, split, deterministic).result()
+    result = jax.device_get(evaluate(params, layouts.episode_keys(split, episodes)))
+    return {"eval": summarise(result), "episodes": {k: np.asarray(v) for k, v in result.items()}}

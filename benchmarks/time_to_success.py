@@ -32,7 +32,7 @@ import numpy as np
 from common import compile_cache, hardware, overrides, scene_overrides, train_args
 
 import envs
-from adasac_jax import trainer
+from adasac_jax import layouts, trainer
 from adasac_jax.algorithms import preset_values
 from adasac_jax.evaluation import make_evaluator
 
@@ -53,7 +53,7 @@ def ours(algo: str, seed: int, args) -> dict:
         make_evaluator(envs.NavEnv(scene), algo_fns.policy, args.eval_episodes, deterministic=True)
     )
     key = jax.random.PRNGKey(seed)
-    eval_key = jax.random.PRNGKey(seed + trainer.EVAL_SEED_OFFSET)
+    eval_key = layouts.episode_keys("validation", args.eval_episodes)  # never the test set
     tic = time.perf_counter()
     if args.serial_compile:  # one program after the other (train.py before 0.3.2)
         abstract = jax.eval_shape(init, key)

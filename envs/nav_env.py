@@ -356,13 +356,12 @@ class NavEnv(brax_base.Env):
         heading = jnp.stack([jnp.cos(yaw), jnp.sin(yaw)])
         speed = jnp.dot(data.qvel[root : root + 2], heading)
         yaw_rate = data.qvel[root + 5]
-        diagonal = 2 * np.sqrt(2) * cfg.arena_half_size
         obs = jnp.concatenate(
             [
                 noisy / cfg.lidar_range,
                 jnp.stack(
                     [
-                        d_goal / diagonal,
+                        d_goal / cfg.lidar_range,  # a constant: no arena size
                         jnp.sin(bearing),
                         jnp.cos(bearing),
                         speed / cfg.robot.max_linear_speed,

@@ -10,13 +10,8 @@ import pytest
 
 from adasac_jax.evaluation import mean_interval, wilson_interval
 from adasac_jax.metrics import ConvergenceRule, convergence, episode_curve, moving_average
-from adasac_jax.report import (
-    bootstrap_mean,
-    hardware,
-    iqm,
-    probability_of_improvement,
-    processor_name,
-)
+from adasac_jax.report import hardware, processor_name
+from adasac_jax.stats import iqm_estimate, mean_estimate, probability_of_improvement
 
 N = 1000
 
@@ -109,22 +104,21 @@ def test_mean_interval_known_values():
 def test_bootstrap_intervals_cover_the_truth_and_shrink_with_seeds():
     rng = np.random.default_rng(0)
     few, many = rng.normal(0.8, 0.05, 5), rng.normal(0.8, 0.05, 50)
-    m5, lo5, hi5 = bootstrap_mean(few, reps=1000)
-    m50, lo50, hi50 = bootstrap_mean(many, reps=1000)
+    m5, (lo5, hi5) = mean_estimate(few, reps=1000).value, mean_estimate(few, reps=1000).interval
+    m50 = mean_estimate(many, reps=1000)
+    lo50, hi50 = m50.interval
     assert lo5 < m5 < hi5 and lo50 < 0.8 < hi50
     assert hi50 - lo50 < hi5 - lo5
-    assert bootstrap_mean(np.array([np.nan, 0.5]))[0] == 0.5  # NaN (not converged) dropped
-    value, low, high = iqm(np.array([0.0, 1.0, 2.0, 3.0, 100.0, 4.0, 5.0, 6.0]), reps=500)
-    assert value == pytest.approx(3.5)  # mean of the middle half 2..5; the outlier is cut
+    assert mean_estimate(np.array([np.nan, 0.5])).value == 0.5  # NaN (not converged) dropped
+    estimate = iqm_estimate(np.array([0.0, 1.0, 2.0, 3.0, 100.0, 4.0, 5.0, 6.0]), reps=500)
+    assert estimate.value == pytest.approx(3.5)  # mean of the middle half 2..5; outlier cut
 
 
 def test_probability_of_improvement_known_values():
-    assert probability_of_improvement(np.array([2.0, 3.0]), np.array([0.0, 1.0]), reps=200)[
-        0
-    ] == pytest.approx(1.0)
-    assert probability_of_improvement(np.array([1.0, 1.0]), np.array([1.0, 1.0]), reps=200)[
-        0
-    ] == pytest.approx(0.5)  # ties count one half
+    high, low = np.arange(5.0) + 10, np.arange(5.0)
+    assert probability_of_improvement(high, low, reps=200).value == pytest.approx(1.0)
+    ones = np.ones(5)
+    assert probability_of_improvement(ones, ones, reps=200).value == pytest.approx(0.5)  # ties
 
 
 def test_hardware_line_names_the_processor_and_the_versions_that_set_the_numbers(tmp_path):

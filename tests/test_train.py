@@ -370,3 +370,124 @@ def test_existing_run_and_corrupt_checkpoint_untouched(out, tmp_path):
     result = run_cli("--resume", str(damaged), cwd=tmp_path)
     assert result.returncode == 2 and "corrupt" in result.stderr, result.stderr[-1500:]
     assert "Traceback" not in result.stderr
+
+
+# Seeds as a batch axis through train.py's loop (tests/test_seeds.py checks every algorithm on
+# the probe envs): seed k of a 4-seed program is the one-seed run of seed k. The seeds get
+# different budgets, so the program masks finished seeds while the others go on.
+SEED_BUDGETS = (400, 560, 400, 480)
+CLOSE = dict(rtol=1e-4, atol=1e-5)
+
+
+def comparable(row):
+    return {k: v for k, v in row.items() if k not in ("wall_time", "env_steps_per_s")}
+
+
+def assert_rows_close(a_rows, b_rows):
+    assert [r["iteration"] for r in a_rows] == [r["iteration"] for r in b_rows]
+    for a, b in zip(a_rows, b_rows, strict=True):
+        a, b = comparable(a), comparable(b)
+        assert a.keys() == b.keys()
+        for key in a:
+            np.testing.assert_allclose(a[key], b[key], err_msg=key, **CLOSE)
+
+
+def policy_leaves(run_dir):
+    import flax.serialization
+    import jax
+
+    saved = flax.serialization.msgpack_restore((run_dir / "policy.msgpack").read_bytes())
+    return jax.tree.leaves(saved["params"])
+
+
+def four_seeds(out, name, budgets, checkpoint_every=20):
+    from adasac_jax.trainer import create_runs, resolve, train_group
+
+    base = resolve(TrainArgs(algo="improved_sac", checkpoint_every=checkpoint_every, **TINY))
+    cfgs = [{**base, "seed": s, "total_env_steps": b} for s, b in enumerate(budgets)]
+    return train_group(create_runs(out, cfgs, [f"{name}_s{s}" for s in range(4)]), False)
+
+
+def test_seed_k_of_a_four_seed_program_is_the_single_seed_run(out):
+    """Seeds 0 and 2 train 3 iterations, seeds 1 and 3 train 5 and 4. The batched matmuls
+    round differently from the one-seed ones (about 1e-6 relative at iteration 1), and the
+    contact-rich env amplifies that about tenfold per iteration, so the first 3 iterations
+    (and seeds 0 and 2's policies) are compared to float tolerance, the later ones by their
+    counters; the probe envs of tests/test_seeds.py agree over every iteration."""
+    for seed, budget in enumerate(SEED_BUDGETS):
+        train(TrainArgs(algo="improved_sac", seed=seed, total_env_steps=budget, out=str(out),
+                        name=f"one_s{seed}", **TINY))  # fmt: skip
+    outcomes = four_seeds(out, "four", SEED_BUDGETS)
+    assert [o.seed for o in outcomes] == [0, 1, 2, 3] and all(o.error is None for o in outcomes)
+    for seed, budget in enumerate(SEED_BUDGETS):
+        one, four = out / f"one_s{seed}", out / f"four_s{seed}"
+        assert_rows_close(rows(one)[:3], rows(four)[:3])
+        counters = ("iteration", "env_steps", "grad_steps")
+        assert [[r[k] for k in counters] for r in rows(one)] == [
+            [r[k] for k in counters] for r in rows(four)
+        ]
+        assert rows(four)[-1]["env_steps"] == budget  # masked once its budget was reached
+        if len(rows(one)) == 3:
+            for a, b in zip(policy_leaves(one), policy_leaves(four), strict=True):
+                np.testing.assert_allclose(a, b, **CLOSE)
+            final_one = json.loads((one / "final.json").read_text())
+            final_four = json.loads((four / "final.json").read_text())
+            assert final_one["eval"]["success_rate"] == final_four["eval"]["success_rate"]
+        final_four = json.loads((four / "final.json").read_text())
+        assert final_four["seeds_in_program"] == 4 and final_four["grad_steps"] > 0
+        episodes = json.loads((four / "test_episodes.json").read_text())
+        assert len(episodes["eval"]["success"]) == TINY["eval_episodes"]
+    assert not np.allclose(policy_leaves(out / "four_s0")[0], policy_leaves(out / "four_s2")[0])
+
+
+def test_multi_seed_resume_equals_the_uninterrupted_program(out):
+    """Four seeds stop early and resume together; seed 1 resumes from an older checkpoint
+    than the others (as after a kill between two seeds' saves). The same 4-seed program
+    uninterrupted (the test above's) gives the same bytes."""
+    import shutil
+
+    from adasac_jax.trainer import open_resume, train_group
+
+    if not (out / "four_s0" / "final.json").exists():
+        four_seeds(out, "four", SEED_BUDGETS)
+    four_seeds(out, "split", (320,) * 4, checkpoint_every=1)
+    shutil.rmtree(out / "split_s1" / "checkpoints" / "2")  # seed 1 back to iteration 1
+    resumed = []
+    for seed, budget in enumerate(SEED_BUDGETS):
+        cfg = open_resume(out / f"split_s{seed}")
+        resumed.append((out / f"split_s{seed}", {**cfg, "total_env_steps": budget}, True))
+    train_group(resumed, progress=False)
+    for seed in range(4):
+        whole, split = rows(out / f"four_s{seed}"), rows(out / f"split_s{seed}")
+        assert [comparable(r) for r in whole] == [comparable(r) for r in split]
+        assert (out / f"four_s{seed}" / "policy.msgpack").read_bytes() == (
+            out / f"split_s{seed}" / "policy.msgpack"
+        ).read_bytes()
+
+
+def test_training_and_validation_never_draw_test_layouts(out, monkeypatch):
+    from adasac_jax import layouts, trainer
+
+    drawn = []
+    real_keys, real_tests = layouts.episode_keys, trainer.final_tests
+
+    def spy_keys(split, episodes):
+        drawn.append(split)
+        return real_keys(split, episodes)
+
+    def spy_tests(*args, **kwargs):
+        drawn.append("final tests")
+        return real_tests(*args, **kwargs)
+
+    monkeypatch.setattr(trainer.layouts, "episode_keys", spy_keys)
+    monkeypatch.setattr(trainer, "final_tests", spy_tests)
+    summary = train(TrainArgs(algo="improved_sac", total_env_steps=640, eval_every=2,
+                              validation_episodes=8, validation_last=2, out=str(out),
+                              name="validated", **TINY))  # fmt: skip
+    end = drawn.index("final tests")
+    assert set(drawn[:end]) == {"validation"} and set(drawn[end + 1 :]) == {"test"}
+    log = rows(out / "validated")
+    assert [r["iteration"] for r in log if "validation/success" in r] == [2, 4, 6]
+    assert summary["validation"]["iterations"] == [4, 6]
+    mean = np.mean([r["validation/success"] for r in log if r["iteration"] in (4, 6)])
+    assert summary["validation"]["success_rate"] == pytest.approx(mean)

@@ -33,9 +33,10 @@ def run_script(name, argv, monkeypatch):
 @pytest.fixture(scope="module")
 def experiment(tmp_path_factory):
     tmp = tmp_path_factory.mktemp("experiment")
-    argv = ["table2", "--preset", "smoke", "--seeds", "2", "--scene", "empty",
-            "--eval-episodes", "8", "--algos", "improved_sac", "ppo", "--no-progress",
-            "--runs", tmp / "runs", "--results", tmp / "results", "--window", "2"]  # fmt: skip
+    argv = ["table2", "--preset", "smoke", "--seeds", "0-1", "--scene", "empty",
+            "--eval-episodes", "8", "--validation-episodes", "8", "--robustness-scenes",
+            "static", "--arms", "improved_sac", "ppo", "--no-progress", "--runs", tmp / "runs",
+            "--results", tmp / "results", "--window", "2"]  # fmt: skip
     with pytest.MonkeyPatch.context() as mp:
         assert run_script("experiments", argv, mp) == 0
     return tmp, argv
@@ -50,21 +51,32 @@ def test_table_files_are_well_formed(experiment):
     hardware = next(line for line in text.splitlines() if line.startswith("Hardware:"))
     assert "device: cpu" in hardware and " cores, jax " in hardware  # report.hardware's line
     lines = [line for line in text.splitlines() if line.startswith("| ")]
-    assert lines[0].startswith("| algorithm | seeds | success %")
+    assert lines[0].startswith("| arm | seeds | test success %")
     assert lines[1].startswith("| PPO | 2 |") and lines[2].startswith("| Improved SAC | 2 |")
+    assert "(n/a (n < 5))" in lines[1]  # two seeds: no interval
     assert "85.6, 526, 92.75" in lines[1]  # the paper's numbers beside ours
-    with (out / "table.csv").open() as f:
+    with (out / "runs.csv").open() as f:
         rows = list(csv.DictReader(f))
-    assert [r["algorithm"] for r in rows] == ["ppo", "improved_sac"]
+    assert [(r["arm"], r["seed"]) for r in rows] == [
+        ("improved_sac", "0"),
+        ("improved_sac", "1"),
+        ("ppo", "0"),
+        ("ppo", "1"),
+    ]
     for r in rows:
-        assert 0.0 <= float(r["success"]) <= 1.0
-        assert float(r["success_low"]) <= float(r["success"]) <= float(r["success_high"])
-        assert float(r["env_steps"]) >= 960
-    assert 0.0 <= float(rows[0]["p_improvement"]) <= 1.0
+        assert 0.0 <= float(r["success"]) <= 1.0 and 0.0 <= float(r["success_static"]) <= 1.0
+        assert float(r["env_steps"]) >= 960 and int(r["grad_steps"]) > 0
+        assert r["validation_success"] != ""  # the mean of the last validation evaluations
+    assert all(r["success_stochastic"] != "" for r in rows if r["arm"] == "ppo")
+    for run in ("improved_sac_s0", "ppo_s1"):  # per-run data beside the table
+        final = json.loads((out / "runs" / run / "final.json").read_text())
+        assert final["commit"] is None or len(final["commit"]) >= 40
+        assert (out / "runs" / run / "test_episodes.json").exists()
     for png in ("curves.png", "bars.png"):
         assert (out / png).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     meta = json.loads((out / "meta.json").read_text())
-    assert meta["seeds_finished"] == {"improved_sac": 2, "ppo": 2}
+    assert meta["seeds_finished"] == {"improved_sac": 2, "ppo": 2} and meta["seeds"] == [0, 1]
+    assert meta["run_versions"] and "hardware" in meta and "report_commit" in meta
 
 
 def test_rerun_skips_finished_runs_and_resumes_unfinished(experiment, monkeypatch):
