@@ -49,6 +49,7 @@ from adasac_jax.report import (  # noqa: E402
 )
 from adasac_jax.tables import ARMS, TABLES  # noqa: E402
 from adasac_jax.trainer import (  # noqa: E402
+    Interrupted,
     TrainArgs,
     create_runs,
     open_resume,
@@ -277,6 +278,9 @@ def main() -> int:
             for arm in arms:
                 train_arm(args, arm, root, seeds)
         report(args, arms, root, seeds)
+    except Interrupted as err:
+        print(f"{err} (or rerun this command: it resumes)", file=sys.stderr)
+        return 130
     except (ValueError, CheckpointError, FileExistsError) as err:
         print(f"error: {err}", file=sys.stderr)
         return 2

@@ -15,13 +15,16 @@ runtime.apply_defaults()  # before JAX starts; variables the user set are left a
 import tyro  # noqa: E402
 
 from adasac_jax.checkpoint import CheckpointError  # noqa: E402
-from adasac_jax.trainer import TrainArgs, TrainingDiverged, train_runs  # noqa: E402
+from adasac_jax.trainer import Interrupted, TrainArgs, TrainingDiverged, train_runs  # noqa: E402
 
 
 def main() -> int:
     args = tyro.cli(TrainArgs)
     try:
         outcomes = train_runs(args)
+    except Interrupted as err:
+        print(str(err), file=sys.stderr)
+        return 130
     except TrainingDiverged as err:
         print(f"\nerror: training stopped: {err}", file=sys.stderr)
         return 3

@@ -96,7 +96,7 @@ def make_algorithm(algo: str, values: dict, env, shards: Shards = ONE_DEVICE) ->
 # smoke : seconds on a CPU (tiny networks, 8 envs): for tests and for trying the pipeline.
 # Every network uses ReLU except in PPO's cpu and gpu presets and the SAC family's cpu preset,
 # which use swish (0.7): on the cpu preset it lifted PPO's success by 4 to 5 points over 3
-# seeds (docs/baselines.md) and improved SAC's by 1.4 to 4.4 over 4 (docs/benchmarks.md).
+# seeds (docs/baselines.md) and improved SAC's by 1.4 to 4.4 over 4 (docs/lab/benchmarks.md).
 # Every observation holds the paper's one lidar scan except in the SAC family's gpu preset,
 # which appends the scan before (0.12, `lidar_frames`, a scene field).
 _SHARED = {
@@ -140,7 +140,7 @@ _SAC = {
         batch_size=256,
         # 1M, not the 200k the budget fills: a run extended past 200k env steps keeps its
         # first transitions (0.6; over four seeds 92% mean success from 404k to 844k env
-        # steps against 87% with 200k, docs/benchmarks.md).
+        # steps against 87% with 200k, docs/lab/benchmarks.md).
         buffer_size=1_000_000,
         grad_updates_per_step=2,
         steps_per_iteration=25,
@@ -178,7 +178,7 @@ _SAC = {
         # 5M, the preset's whole budget, not 2M (0.11): on seeds 1 and 2 improved SAC's success
         # fell back from its 90% crossing once the 2M began to be overwritten, and held with 5M
         # (mean over 2.6M to 5.2M env steps 92.6% / 95.2% against 86.8% / 91.4%,
-        # docs/benchmarks.md). The training state is 2.1 GiB with two scans (1.2 with one); a
+        # docs/lab/benchmarks.md). The training state is 2.1 GiB with two scans (1.2 with one); a
         # checkpoint holds the rows written.
         buffer_size=5_000_000,
         grad_updates_per_step=4,
@@ -195,7 +195,7 @@ _SAC = {
         lr_window=40,  # one iteration's updates: steps_per_iteration x grad_updates_per_step
         # Two scans (0.12): over six seeds improved SAC first reached 90% at 2.18M env steps
         # on average against 2.60M with one, 3.2 to 4.2 points higher from 1.06M to 2.09M and
-        # level at 3.11M; plain SAC 2.26M against 2.86M (docs/benchmarks.md). The observation
+        # level at 3.11M; plain SAC 2.26M against 2.86M (docs/lab/benchmarks.md). The observation
         # grows from 31 to 55 floats.
         lidar_frames=2,
     ),

@@ -68,7 +68,7 @@ def run_updates(update: Callable, sample: Callable, state, keys: jax.Array) -> t
     conditional on the buffer holding something (always true after collect): without it, a
     gather next to the buffer's dynamic-update-slice is fused with it and XLA copies the
     buffer's env-written leaves every env step (on the CPU: SAC 5x to 6x slower with a 1M
-    buffer, docs/benchmarks.md).
+    buffer, docs/lab/benchmarks.md).
     """
 
     def updates(state):

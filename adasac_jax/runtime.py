@@ -12,7 +12,7 @@ JAX starts; the CPU scheduler flag alone by `avoid_cpu_hang`, which `import envs
 - JAX_COMPILATION_CACHE_DIR=$XDG_CACHE_HOME/adasac_jax/jax (~/.cache when XDG_CACHE_HOME is
   unset): JAX's persistent compilation cache, so a second run of the same program (a resume,
   another seed, eval.py) loads what the first compiled instead of compiling it again
-  (docs/benchmarks.md measures it). Set it to an empty string to turn the cache off.
+  (docs/lab/benchmarks.md measures it). Set it to an empty string to turn the cache off.
 - XLA_FLAGS += --xla_cpu_enable_concurrency_optimized_scheduler=false: on the CPU (jax
   0.10.2), a loop over `mjx.step` of the default scene batched over 2048 or more envs never
   finishes with XLA's concurrency-optimised scheduler: every thread waits, none computes

@@ -8,6 +8,7 @@ import functools
 import json
 import os
 import pathlib
+import signal
 import sys
 import threading
 import time
@@ -35,6 +36,27 @@ from adasac_jax.evaluation import make_evaluator, summarise
 
 class TrainingDiverged(RuntimeError):
     """A loss or parameter became NaN or Inf."""
+
+
+class Interrupted(RuntimeError):
+    """Training stopped on SIGINT or SIGTERM after checkpointing every seed."""
+
+
+def strict(value):
+    """`value` with every non-finite float replaced by None, for strict JSON (null)."""
+    if isinstance(value, float) and not np.isfinite(value):
+        return None
+    if isinstance(value, dict):
+        return {k: strict(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [strict(v) for v in value]
+    return value
+
+
+def json_text(value, indent: int | None = None) -> str:
+    """Strict JSON (NaN and Inf written as null): every file train.py writes parses with
+    `json.loads(..., parse_constant=...)` refusing NaN."""
+    return json.dumps(strict(value), indent=indent, allow_nan=False)
 
 
 @dataclasses.dataclass
@@ -472,7 +494,7 @@ def create_runs(out: str | pathlib.Path, cfgs: list[dict], names: list[str]) -> 
                 )
         for run_dir, cfg in zip(dirs, cfgs, strict=True):
             run_dir.mkdir(parents=True)
-            _atomic_write(run_dir / "config.json", json.dumps(cfg, indent=2).encode())
+            _atomic_write(run_dir / "config.json", json_text(cfg, indent=2).encode())
     parallel.sync_processes("run directory created")
     return [(run_dir, cfg, False) for run_dir, cfg in zip(dirs, cfgs, strict=True)]
 
@@ -587,7 +609,17 @@ def train_group(runs: list[tuple[pathlib.Path, dict, bool]], progress: bool = Tr
     """Trains the runs (new or resumed, one seed each) of one program together and evaluates
     them; returns a RunOutcome per run. With several seeds the whole training state has a
     leading seed axis: a seed whose budget is reached (or that diverged) is masked, taking
-    no env step and no update, while the others go on."""
+    no env step and no update, while the others go on. SIGINT or SIGTERM (from the start,
+    compiling included) stops it after the iteration in flight: every seed is checkpointed
+    and Interrupted raised."""
+    stop = _StopRequests()
+    try:
+        return _train_group(runs, progress, stop)
+    finally:
+        stop.restore()
+
+
+def _train_group(runs, progress: bool, stop) -> list:
     check_group(runs)
     n = len(runs)
     writer = is_writer()
@@ -611,7 +643,7 @@ def train_group(runs: list[tuple[pathlib.Path, dict, bool]], progress: bool = Tr
             rows = _read_metrics(metrics_path, int(seed_state.counters.iteration))
             offsets[i] = rows[-1]["wall_time"] if rows else 0.0
             if writer:
-                _atomic_write(metrics_path, "".join(json.dumps(r) + "\n" for r in rows).encode())
+                _atomic_write(metrics_path, "".join(json_text(r) + "\n" for r in rows).encode())
         elif writer:
             metrics_path.unlink(missing_ok=True)
 
@@ -646,7 +678,7 @@ def train_group(runs: list[tuple[pathlib.Path, dict, bool]], progress: bool = Tr
     logs = [(d / "metrics.jsonl").open("a") if writer else open(os.devnull, "w") for d in dirs]
     last_rows: list[dict | None] = [None] * n
     try:
-        while not all(done[i] or diverged[i] for i in range(n)):
+        while not all(done[i] or diverged[i] for i in range(n)) and not stop.requested:
             mask = np.array([not (done[i] or diverged[i]) for i in range(n)])
             before = [int(c.env_steps) for c in host]
             tic = time.perf_counter()
@@ -659,9 +691,14 @@ def train_group(runs: list[tuple[pathlib.Path, dict, bool]], progress: bool = Tr
                 bad = [k.split("/", 1)[1] for k, v in values.items()
                        if k.startswith("finite/") and not v]  # fmt: skip
                 if bad:
+                    kept = checkpointers[i].latest_step()
+                    where = (
+                        f"the last good checkpoint ({kept}) in {checkpointers[i].directory} is kept"
+                        if kept is not None
+                        else f"no checkpoint was written yet: remove {dirs[i]} to start again"
+                    )
                     diverged[i] = (
-                        f"non-finite {', '.join(bad)} at iteration {values['iteration']}; "
-                        f"the last good checkpoint in {checkpointers[i].directory} is kept"
+                        f"non-finite {', '.join(bad)} at iteration {values['iteration']}; {where}"
                     )
                     if n == 1:
                         raise TrainingDiverged(diverged[i])
@@ -669,7 +706,7 @@ def train_group(runs: list[tuple[pathlib.Path, dict, bool]], progress: bool = Tr
                           file=sys.stderr, flush=True)  # fmt: skip
                     if writer:
                         _atomic_write(dirs[i] / "diverged.json",
-                                      json.dumps({"error": diverged[i]}).encode())  # fmt: skip
+                                      json_text({"error": diverged[i]}).encode())  # fmt: skip
                     continue
                 row = {k: v for k, v in values.items() if not k.startswith("finite/")}
                 row["wall_time"] = time.perf_counter() - start[i]
@@ -682,7 +719,7 @@ def train_group(runs: list[tuple[pathlib.Path, dict, bool]], progress: bool = Tr
                     if row["iteration"] % every == 0:
                         row.update(validation_row({k: _take(v, i, n) for k, v in result.items()}))
             for i, row in rows.items():
-                logs[i].write(json.dumps(row) + "\n")
+                logs[i].write(json_text(row) + "\n")
                 logs[i].flush()
                 last_rows[i] = row
                 host[i] = jax.device_get(_take(state.counters, i, n))
@@ -699,9 +736,21 @@ def train_group(runs: list[tuple[pathlib.Path, dict, bool]], progress: bool = Tr
                 refresh=False,
             )
     finally:
+        stop.restore()
         bar.close()
         for log in logs:
             log.close()
+    if stop.requested:  # checkpoint every seed where it stands, then say how to continue
+        for i in range(n):
+            iteration = int(host[i].iteration)
+            if diverged[i] is None and iteration and checkpointers[i].latest_step() != iteration:
+                checkpointers[i].save(iteration, _take(state, i, n))
+            checkpointers[i].close()
+        where = ", ".join(sorted({str(int(h.iteration)) for h in host}))
+        raise Interrupted(
+            f"stopped at iteration {where} ({stop.requested}); continue with "
+            f"python train.py --resume {' '.join(map(str, dirs))}"
+        )
     outcomes = []
     finished = [i for i in range(n) if diverged[i] is None]
     for i in range(n):
@@ -738,10 +787,36 @@ def train_group(runs: list[tuple[pathlib.Path, dict, bool]], progress: bool = Tr
             commit=source_commit(),
         )
         if writer:
-            _atomic_write(dirs[i] / "test_episodes.json", json.dumps(episodes).encode())
-            _atomic_write(dirs[i] / "final.json", json.dumps(summary, indent=2).encode())
+            _atomic_write(dirs[i] / "test_episodes.json", json_text(episodes).encode())
+            _atomic_write(dirs[i] / "final.json", json_text(summary, indent=2).encode())
         outcomes.append(RunOutcome(dirs[i], cfgs[i]["seed"], summary))
     return outcomes
+
+
+class _StopRequests:
+    """SIGINT and SIGTERM (Ctrl-C, a scheduler's stop) ask the loop to stop after the
+    iteration in flight; a second one stops at once. Only the main thread can take signals:
+    elsewhere this does nothing."""
+
+    def __init__(self):
+        self.requested: str | None = None
+        self._previous = {}
+        if threading.current_thread() is threading.main_thread():
+            for sig in (signal.SIGINT, signal.SIGTERM):
+                self._previous[sig] = signal.signal(sig, self._handle)
+
+    def _handle(self, signum, frame):
+        if self.requested is not None:
+            self.restore()
+            raise KeyboardInterrupt
+        self.requested = signal.Signals(signum).name
+        print(f"\n{self.requested}: stopping after this iteration (again to stop at once)",
+              file=sys.stderr, flush=True)  # fmt: skip
+
+    def restore(self):
+        for sig, handler in self._previous.items():
+            signal.signal(sig, handler)
+        self._previous = {}
 
 
 def _mean_text(values: list, digits: int) -> str:

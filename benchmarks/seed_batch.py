@@ -41,7 +41,9 @@ def measure(args) -> dict:
         tic = time.perf_counter()
         outcomes = trainer.train_group(runs, progress=False)
         total = time.perf_counter() - tic
-        rows = [json.loads(line) for line in (runs[0][0] / "metrics.jsonl").read_text().split()]
+        rows = [
+            json.loads(line) for line in (runs[0][0] / "metrics.jsonl").read_text().splitlines()
+        ]
     summary = outcomes[0].summary
     loop = rows[-1]["wall_time"]  # from the first iteration's start to the last's end
     per_iteration = base["num_envs"] * base["steps_per_iteration"]

@@ -24,6 +24,17 @@ ROOT = pathlib.Path(__file__).resolve().parents[1]
 TINY = dict(scene="empty", preset="smoke", eval_episodes=8, progress=False)
 
 
+def strict_load_text(text):
+    def refuse(constant):
+        raise ValueError(f"not strict JSON: {constant}")
+
+    return json.loads(text, parse_constant=refuse)
+
+
+def strict_load(path):
+    return strict_load_text(path.read_text())
+
+
 def rows(run_dir):
     return [json.loads(line) for line in (run_dir / "metrics.jsonl").read_text().splitlines()]
 
@@ -174,8 +185,13 @@ def test_short_run_logs_checkpoints_and_stays_finite(out):
         assert all(np.isfinite(r[key]) for r in log), key
     assert sorted(p.name for p in (run / "checkpoints").iterdir() if p.name.isdigit()) == ["2", "4"]
     assert (run / "policy.msgpack").exists()
-    final = json.loads((run / "final.json").read_text())
+    final = strict_load(run / "final.json")
     assert final == json.loads(json.dumps(summary))
+    assert any(r["episode/return"] is None for r in log)  # no episode ended: null, not NaN
+    for line in (run / "metrics.jsonl").read_text().splitlines():
+        strict_load_text(line)
+    strict_load(run / "config.json")
+    strict_load(run / "test_episodes.json")
     assert final["eval"]["episodes"]["value"] == 8
     rates = sum(final["eval"][f"{k}_rate"]["value"] for k in ("success", "collision", "timeout"))
     assert rates == pytest.approx(1.0)
@@ -245,11 +261,9 @@ def test_baseline_runs_checkpoints_and_resumes_exactly(out, algo):
     assert rates == pytest.approx(1.0)
 
 
-def test_sigkill_during_training_resumes(out):
-    run = out / "killed"
+def train_command(out, name, *extra):
     cmd = [sys.executable, str(ROOT / "train.py"), "--algo", "improved_sac", "--out", str(out),
-           "--name", "killed", "--checkpoint-every", "1",
-           "--total-env-steps", "100000"]  # fmt: skip
+           "--name", name, "--total-env-steps", "100000", *extra]  # fmt: skip
     for key, value in TINY.items():
         flag = "--" + key.replace("_", "-")
         if isinstance(value, bool):
@@ -258,6 +272,36 @@ def test_sigkill_during_training_resumes(out):
             cmd += [flag, *map(str, value)]
         else:
             cmd += [flag, str(value)]
+    return cmd
+
+
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
+def test_interrupt_checkpoints_and_says_how_to_continue(out, sig):
+    """Ctrl-C or a scheduler's SIGTERM: the iteration in flight finishes, every seed is
+    checkpointed where it stands, one line says how to continue, status 130, no traceback."""
+    name = f"stopped_{sig.name}"
+    run = out / name
+    cmd = train_command(out, name, "--checkpoint-every", "1000")
+    env = {**os.environ, "JAX_PLATFORMS": "cpu"}
+    proc = subprocess.Popen(cmd, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            text=True)  # fmt: skip
+    deadline = time.time() + 600
+    while time.time() < deadline:
+        if (run / "metrics.jsonl").exists() and len(rows(run)) >= 2:
+            break
+        time.sleep(0.2)
+    proc.send_signal(sig)
+    _, err = proc.communicate(timeout=300)
+    assert proc.returncode == 130, err[-2000:]
+    assert "Traceback" not in err and f"continue with python train.py --resume {run}" in err
+    steps = [int(p.name) for p in (run / "checkpoints").iterdir() if p.name.isdigit()]
+    assert steps == [len(rows(run))]  # the stop's checkpoint, at the last logged iteration
+    assert not (run / "final.json").exists()
+
+
+def test_sigkill_during_training_resumes(out):
+    run = out / "killed"
+    cmd = train_command(out, "killed", "--checkpoint-every", "1")
     env = {**os.environ, "JAX_PLATFORMS": "cpu"}
     proc = subprocess.Popen(cmd, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     deadline = time.time() + 600

@@ -147,3 +147,28 @@ def test_notebook_executes(experiment, monkeypatch):
     assert not errors
     outputs = "".join(str(o) for c in nb.cells for o in c.get("outputs", []))
     assert "improved_sac" in outputs and "ppo" in outputs
+
+
+def test_python_api_loads_acts_and_evaluates_like_the_run(experiment):
+    import jax
+    import jax.numpy as jnp
+
+    import adasac_jax
+    from adasac_jax.checkpoint import CheckpointError
+
+    run = experiment[0] / "runs" / "improved_sac_s0"
+    policy = adasac_jax.load_policy(run)
+    env = policy.make_env()
+    obs = jax.jit(env.reset)(jax.random.PRNGKey(0)).obs
+    action = policy(obs)
+    assert action.shape == (2,) and bool(jnp.all(jnp.abs(action) <= 1))
+    batch = policy(jnp.stack([obs] * 3))
+    assert batch.shape == (3, 2) and jnp.allclose(batch[0], action)
+    summary = adasac_jax.evaluate(policy, episodes=8)  # the run's own final test episodes
+    final = json.loads((run / "final.json").read_text())
+    assert summary["success_rate"] == final["eval"]["success_rate"]
+    assert summary["collision_rate"] == final["eval"]["collision_rate"]
+    with pytest.raises(CheckpointError, match="no run directory at"):
+        adasac_jax.load_policy(run.parent / "nowhere")
+    with pytest.raises(ValueError, match="needs a key"):
+        adasac_jax.load_policy(run, deterministic=False)(obs)
