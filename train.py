@@ -45,8 +45,13 @@ def main() -> int:
             f"collision {ev['collision_rate']['value']:.3f} "
             f"timeout {ev['timeout_rate']['value']:.3f} "
             f"over {int(ev['episodes']['value'])} test episodes; "
-            f"{summary['env_steps']} env steps, {summary['episodes']} episodes, "
-            f"{summary['wall_time']:.0f} s"
+            f"{summary['env_steps']} env steps, {summary['episodes']} episodes"
+        )
+    if outcomes and outcomes[0].summary is not None:
+        t = outcomes[0].summary["timings"]
+        print(
+            f"{t['total_s']:.0f} s in all: compile and prefill {t['compile_and_prefill_s']:.0f} s, "
+            f"training {t['training_s']:.0f} s, final tests {t['final_tests_s']:.0f} s"
         )
     return status
 

@@ -620,11 +620,19 @@ def train_group(runs: list[tuple[pathlib.Path, dict, bool]], progress: bool = Tr
 
 
 def _train_group(runs, progress: bool, stop) -> list:
+    began = time.perf_counter()
     check_group(runs)
     n = len(runs)
     writer = is_writer()
     cfg0 = runs[0][1]
     scene = scene_config(cfg0)
+    if is_writer():
+        seeds_text = f"{n} seeds" if n > 1 else "one seed"
+        backend = jax.default_backend()
+        hint = _COMPILE_HINT.get(backend, "1-2 min")
+        print(f"compiling {cfg0['algo']} ({cfg0['preset']} preset, {seeds_text}) for {backend}: "
+              f"about {hint} the first time, seconds once in the compile cache",
+              file=sys.stderr, flush=True)  # fmt: skip
     algo, init, prefill, iterate = seed_program(cfg0, n)
     dirs = [run_dir for run_dir, _, _ in runs]
     cfgs = [cfg for _, cfg, _ in runs]
@@ -640,6 +648,9 @@ def _train_group(runs, progress: bool, stop) -> list:
             seed_state, had_buffer = checkpointers[i].restore(_take(state, i, n))
             state = _put(state, i, n, seed_state)
             fresh[i] = not had_buffer  # refill a replay buffer that was not saved (n == 1)
+            if is_writer():
+                print(f"resuming {run_dir} from iteration {int(seed_state.counters.iteration)}",
+                      file=sys.stderr, flush=True)  # fmt: skip
             rows = _read_metrics(metrics_path, int(seed_state.counters.iteration))
             offsets[i] = rows[-1]["wall_time"] if rows else 0.0
             if writer:
@@ -663,7 +674,8 @@ def _train_group(runs, progress: bool, stop) -> list:
         compile_ahead(evaluator, one_params, jax.numpy.zeros((count, 2), jax.numpy.uint32))
 
     every = cfg0["eval_every"]
-    start = time.perf_counter() - offsets
+    loop_began = time.perf_counter()
+    start = loop_began - offsets
     unit = "env_steps" if cfg0["total_env_steps"] else "episodes"
     budgets = [cfg["total_env_steps"] or cfg["total_episodes"] for cfg in cfgs]
     host = [jax.device_get(_take(state.counters, i, n)) for i in range(n)]
@@ -676,7 +688,7 @@ def _train_group(runs, progress: bool, stop) -> list:
     count = [min(int(getattr(c, unit)), b) for c, b in zip(host, budgets, strict=True)]
     bar.update(sum(count))
     logs = [(d / "metrics.jsonl").open("a") if writer else open(os.devnull, "w") for d in dirs]
-    last_rows: list[dict | None] = [None] * n
+    last_rows: list[dict | None] = [None] * n  # each seed's latest row with finished episodes
     try:
         while not all(done[i] or diverged[i] for i in range(n)) and not stop.requested:
             mask = np.array([not (done[i] or diverged[i]) for i in range(n)])
@@ -721,7 +733,8 @@ def _train_group(runs, progress: bool, stop) -> list:
             for i, row in rows.items():
                 logs[i].write(json_text(row) + "\n")
                 logs[i].flush()
-                last_rows[i] = row
+                if row.get("episodes_finished"):
+                    last_rows[i] = row
                 host[i] = jax.device_get(_take(state.counters, i, n))
                 done[i] = budget_reached(cfgs[i], host[i])
                 if row["iteration"] % cfgs[i]["checkpoint_every"] == 0:
@@ -764,7 +777,15 @@ def _train_group(runs, progress: bool, stop) -> list:
         for i in finished:
             policy = _take(params, i, n)
             _atomic_write(dirs[i] / "policy.msgpack", policy_bytes(cfgs[i]["algo"], policy))
+    tests_began = time.perf_counter()
     tests = final_tests(algo.policy, params, cfg0, n)
+    ended = time.perf_counter()
+    timings = {
+        "compile_and_prefill_s": loop_began - began,
+        "training_s": tests_began - loop_began,
+        "final_tests_s": ended - tests_began,
+        "total_s": ended - began,
+    }
     for i in range(n):
         if diverged[i] is not None:
             outcomes.append(RunOutcome(dirs[i], cfgs[i]["seed"], None, diverged[i]))
@@ -782,6 +803,7 @@ def _train_group(runs, progress: bool, stop) -> list:
             iterations=int(host[i].iteration),
             grad_steps=int(host[i].grad_steps),
             wall_time=time.perf_counter() - start[i],
+            timings=timings,
             seeds_in_program=n,
             version=_package_version(),
             commit=source_commit(),
@@ -791,6 +813,10 @@ def _train_group(runs, progress: bool, stop) -> list:
             _atomic_write(dirs[i] / "final.json", json_text(summary, indent=2).encode())
         outcomes.append(RunOutcome(dirs[i], cfgs[i]["seed"], summary))
     return outcomes
+
+
+_COMPILE_HINT = {"cpu": "1-3 min on 2 cores", "gpu": "30-60 s"}
+"""Roughly how long a first compile of a training program and its evaluator takes."""
 
 
 class _StopRequests:

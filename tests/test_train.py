@@ -374,6 +374,15 @@ def run_cli(*argv, cwd):
         (["--algo", "qlearning", "--learning-rate", "-1"], "learning_rate must be > 0, got -1.0"),
         (["--algo", "qlearning", "--eps-end", "1.5"], "eps_end must be in [0, 1], got 1.5"),
         (["--activation", "gelu"], "unknown activation 'gelu'; choose one of relu, swish"),
+        (["--seed", "-1"], "seed must be an integer in [0, 2147483647], got -1"),
+        (["--seeds", "0-x"], "bad seed '0-x'"),
+        (["--seeds", "0-2", "1"], "a seed is given twice"),
+        (["--lr-mode", "fancy"], "lr_mode must be one of paper, compounding, got 'fancy'"),
+        (["--preset", "cpu", "--lr-window", "3"], "lr_window must be 0 or a positive multiple"),
+        (["--algo", "sac", "--reward-weights", "0.5", "0.5", "0.5"], "fixed weights must be"),
+        (["--reward-weights", "0.4", "0.2", "0.4"], "improved_sac adapts them"),
+        (["--eval-every", "-1"], "eval_every must be 0 (off) or positive, got -1"),
+        (["--robustness-scenes", "moon"], "unknown scene 'moon'"),
     ],
 )
 def test_bad_input_one_line_error(tmp_path, argv, message):
