@@ -74,6 +74,8 @@ def main() -> int:
         layouts.check_split(args.split)
         if not run.is_dir():
             raise CheckpointError(f"no run directory at {run}")
+        out = pathlib.Path(args.out) if args.out else run
+        check_writable(out)  # before the evaluation, not after it
         cfg = read_config(run)
         validate(cfg)
         trained_on = cfg["scene"]
@@ -103,7 +105,6 @@ def main() -> int:
         control_dt=scene.control_dt,
         episodes={k: v.round(5).tolist() for k, v in episodes.items()},
     )  # fmt: skip
-    out = pathlib.Path(args.out) if args.out else run
     out.mkdir(parents=True, exist_ok=True)
     stem = f"eval_{cfg['scene']}" + ("_validation" if args.split == "validation" else "")
     stem += f"_ckpt{args.checkpoint}" if args.checkpoint is not None else ""
@@ -126,6 +127,17 @@ def main() -> int:
             return 2
         print("videos: " + ", ".join(map(str, paths)))
     return 0
+
+
+def check_writable(out: pathlib.Path) -> None:
+    """A ValueError unless `out` is (or can be made) a folder we may write to."""
+    existing = out
+    while not existing.exists():
+        existing = existing.parent
+    if not existing.is_dir():
+        raise ValueError(f"cannot write results to {out}: {existing} is not a directory")
+    if not os.access(existing, os.W_OK):
+        raise ValueError(f"cannot write results to {out}: {existing} is not writable")
 
 
 def _write(path: pathlib.Path, text: str) -> None:

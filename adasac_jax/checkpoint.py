@@ -53,6 +53,10 @@ class Checkpointer:
         )
         self._manager = ocp.CheckpointManager(self.directory, options=options)
 
+    def reload(self) -> None:
+        """Reads the checkpoint folder again (after checkpoints were moved by hand)."""
+        self._manager.reload()
+
     def latest_step(self) -> int | None:
         return self._manager.latest_step()
 

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 from adasac_jax.networks import ACTIVATIONS
 
 
@@ -13,10 +15,11 @@ def positive(cfg, *keys: str) -> None:
 
 
 def greater_than_zero(cfg, *keys: str) -> None:
-    """Rates and coefficients that must be strictly positive."""
+    """Rates and coefficients that must be strictly positive and finite."""
     for key in keys:
-        if not getattr(cfg, key) > 0:
-            raise ValueError(f"{key} must be > 0, got {getattr(cfg, key)}")
+        value = getattr(cfg, key)
+        if not 0 < value < math.inf:
+            raise ValueError(f"{key} must be > 0 and finite, got {value}")
 
 
 def non_negative(cfg, *keys: str) -> None:

@@ -105,6 +105,11 @@ def read_metrics(run_dir: str | pathlib.Path) -> list[dict]:
     return rows
 
 
+def _number(value) -> float:
+    """A logged value as a float: null (a missing value in strict JSON) is NaN."""
+    return math.nan if value is None else float(value)
+
+
 def episode_curve(rows: list[dict]) -> Curve:
     """Expands iteration rows into one entry per finished episode.
 
@@ -115,7 +120,7 @@ def episode_curve(rows: list[dict]) -> Curve:
 
     def expand(key):
         pairs = zip(rows, counts, strict=True)
-        values = np.array([r.get(key, math.nan) if c else 0.0 for r, c in pairs])
+        values = np.array([_number(r.get(key)) if c else 0.0 for r, c in pairs])
         return np.repeat(values.astype(float), counts)
 
     return Curve(

@@ -291,9 +291,8 @@ def mean_adaptive_weights(run_dirs: list[pathlib.Path]) -> tuple[float, float, f
                 count += 1
     if count == 0:
         raise ValueError(f"no logged adaptive weights in {', '.join(map(str, run_dirs))}")
-    weights = sums / sums.sum()
-    return tuple(float(round(w, 4)) for w in weights[:2]) + (float(round(1 - sum(
-        round(w, 4) for w in weights[:2]), 4)),)  # fmt: skip
+    w1, w2 = (round(float(w), 4) for w in sums[:2] / sums.sum())
+    return (w1, w2, round(1.0 - w1 - w2, 4))  # four decimals, summing to 1
 
 
 def claims(results: list[RunResult]) -> list[str]:

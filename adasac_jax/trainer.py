@@ -194,12 +194,17 @@ class TrainArgs:
     """Also test the final policy with sampled actions (default: on for PPO only)."""
     checkpoint_every: int = 20
     """Iterations between checkpoints (one is always written at the end)."""
+    keep_checkpoints: int = 3
+    """Checkpoints kept per run (the newest; older ones are deleted as new ones come)."""
     checkpoint_buffer: bool = True
     """Keep the replay buffer in checkpoints (needed for an exact resume)."""
     out: str = "runs"
     """Parent folder of run directories."""
     name: str | None = None
     """Run directory name (default: <algo>_<scene>_s<seed>)."""
+    resume_from: int | None = None
+    """With --resume of one run: continue from this checkpoint (an iteration) instead of the
+    latest; the later checkpoints are moved aside (checkpoints/abandoned_<iteration>)."""
     resume: tuple[str, ...] | None = None
     """Run directories to continue from their latest checkpoints (their saved configs are
     used); several directories of one program (seeds) continue in one program."""
@@ -241,6 +246,7 @@ def resolve(args: TrainArgs) -> dict:
         ),
         checkpoint_every=args.checkpoint_every,
         checkpoint_buffer=args.checkpoint_buffer,
+        keep_checkpoints=args.keep_checkpoints,
         devices=jax.device_count() if args.devices is None else args.devices,
     )
     cfg["hidden"] = tuple(cfg["hidden"])
@@ -284,7 +290,8 @@ def validate(cfg: dict) -> None:
     for key in ("total_episodes", "total_env_steps"):
         if cfg[key] is not None and cfg[key] < 1:
             raise ValueError(f"{key} must be positive, got {cfg[key]}")
-    for key in ("eval_episodes", "checkpoint_every", "validation_episodes", "validation_last"):
+    for key in ("eval_episodes", "checkpoint_every", "validation_episodes", "validation_last",
+                "keep_checkpoints"):  # fmt: skip
         if cfg[key] < 1:
             raise ValueError(f"{key} must be positive, got {cfg[key]}")
     if cfg["eval_every"] < 0:
@@ -348,6 +355,7 @@ def migrate_config(cfg: dict) -> dict:
     if cfg["reward_weights"] is not None:
         cfg["reward_weights"] = tuple(cfg["reward_weights"])
     cfg.setdefault("eval_every", 0)
+    cfg.setdefault("keep_checkpoints", 3)
     cfg.setdefault("validation_episodes", 100)
     cfg.setdefault("validation_last", 3)
     cfg["robustness_scenes"] = tuple(cfg.get("robustness_scenes", ()))
@@ -493,8 +501,11 @@ def create_runs(out: str | pathlib.Path, cfgs: list[dict], names: list[str]) -> 
                     "another --name"
                 )
         for run_dir, cfg in zip(dirs, cfgs, strict=True):
-            run_dir.mkdir(parents=True)
-            _atomic_write(run_dir / "config.json", json_text(cfg, indent=2).encode())
+            try:
+                run_dir.mkdir(parents=True)
+                _atomic_write(run_dir / "config.json", json_text(cfg, indent=2).encode())
+            except OSError as err:
+                raise ValueError(f"cannot create run directory {run_dir}: {err.strerror}") from None
     parallel.sync_processes("run directory created")
     return [(run_dir, cfg, False) for run_dir, cfg in zip(dirs, cfgs, strict=True)]
 
@@ -506,7 +517,14 @@ def open_runs(args: TrainArgs) -> list[tuple[pathlib.Path, dict, bool]]:
         dirs = [args.resume] if isinstance(args.resume, str | pathlib.Path) else args.resume
         if not dirs:
             raise ValueError("--resume needs a run directory")
-        return [(pathlib.Path(d), open_resume(d, args), True) for d in dirs]
+        runs = [(pathlib.Path(d), open_resume(d, args), True) for d in dirs]
+        if args.resume_from is not None:
+            if len(runs) != 1:
+                raise ValueError("--resume-from takes one run directory")
+            move_later_checkpoints_aside(runs[0][0], args.resume_from)
+        return runs
+    if args.resume_from is not None:
+        raise ValueError("--resume-from needs --resume RUN_DIR")
     base = resolve(args)
     if args.seeds is None:
         return create_runs(args.out, [base], [run_name(args, base, False)])
@@ -592,6 +610,47 @@ def check_group(runs: list[tuple[pathlib.Path, dict, bool]]) -> None:
                          "cannot refill one seed's replay buffer alone)")  # fmt: skip
 
 
+def restore_intact(checkpointer: Checkpointer, template):
+    """The latest checkpoint that restores. A corrupt newer one is named in a warning and
+    moved aside to checkpoints/corrupt_<iteration> (kept, out of the resume's way).
+    CheckpointError when none restores (then nothing is moved)."""
+    steps = sorted(checkpointer.all_steps(), reverse=True)
+    errors = []
+    for step in steps:
+        try:
+            restored = checkpointer.restore(template, step=step)
+        except CheckpointError as err:
+            errors.append(str(err))
+            continue
+        if errors:
+            folder = checkpointer.directory
+            for bad in steps[: len(errors)]:
+                os.replace(folder / str(bad), folder / f"corrupt_{bad}")
+            checkpointer.reload()
+            print(f"warning: {'; '.join(errors)}; moved aside to corrupt_<iteration>; resuming "
+                  f"from checkpoint {step}, the newest intact one",
+                  file=sys.stderr, flush=True)  # fmt: skip
+        return restored
+    raise CheckpointError("; ".join(errors) or f"no checkpoint found in {checkpointer.directory}")
+
+
+def move_later_checkpoints_aside(run_dir: pathlib.Path, iteration: int) -> None:
+    """For --resume-from: checkpoints after `iteration` move to checkpoints/abandoned_<n>
+    (kept, no longer seen by a resume); CheckpointError if `iteration` has none."""
+    folder = run_dir / "checkpoints"
+    steps = (
+        sorted(int(p.name) for p in folder.glob("*") if p.name.isdigit()) if folder.is_dir() else []
+    )
+    if iteration not in steps:
+        raise CheckpointError(f"no checkpoint {iteration} in {folder} (have: "
+                              f"{', '.join(map(str, steps)) or 'none'})")  # fmt: skip
+    for step in steps:
+        if step > iteration:
+            os.replace(folder / str(step), folder / f"abandoned_{step}")
+            print(f"moved checkpoint {step} aside to {folder / f'abandoned_{step}'}",
+                  file=sys.stderr, flush=True)  # fmt: skip
+
+
 def _take(state, i: int, n: int):
     """Seed i's state of a program of n seeds (the state itself when n is 1)."""
     return state if n == 1 else seeds.take(state, i)
@@ -636,7 +695,10 @@ def _train_group(runs, progress: bool, stop) -> list:
     algo, init, prefill, iterate = seed_program(cfg0, n)
     dirs = [run_dir for run_dir, _, _ in runs]
     cfgs = [cfg for _, cfg, _ in runs]
-    checkpointers = [Checkpointer(d, with_buffer=cfg0["checkpoint_buffer"]) for d in dirs]
+    checkpointers = [
+        Checkpointer(d, max_to_keep=cfg["keep_checkpoints"], with_buffer=cfg0["checkpoint_buffer"])
+        for d, cfg in zip(dirs, cfgs, strict=True)
+    ]
     keys = [jax.random.PRNGKey(cfg["seed"]) for cfg in cfgs]
     state = init(keys[0] if n == 1 else jax.numpy.stack(keys))
     fresh = np.ones(n, bool)
@@ -645,7 +707,7 @@ def _train_group(runs, progress: bool, stop) -> list:
         metrics_path = run_dir / "metrics.jsonl"
         rows = []
         if resuming and checkpointers[i].latest_step() is not None:
-            seed_state, had_buffer = checkpointers[i].restore(_take(state, i, n))
+            seed_state, had_buffer = restore_intact(checkpointers[i], _take(state, i, n))
             state = _put(state, i, n, seed_state)
             fresh[i] = not had_buffer  # refill a replay buffer that was not saved (n == 1)
             if is_writer():
@@ -689,6 +751,7 @@ def _train_group(runs, progress: bool, stop) -> list:
     bar.update(sum(count))
     logs = [(d / "metrics.jsonl").open("a") if writer else open(os.devnull, "w") for d in dirs]
     last_rows: list[dict | None] = [None] * n  # each seed's latest row with finished episodes
+    watch = LossWatch()
     try:
         while not all(done[i] or diverged[i] for i in range(n)) and not stop.requested:
             mask = np.array([not (done[i] or diverged[i]) for i in range(n)])
@@ -724,6 +787,8 @@ def _train_group(runs, progress: bool, stop) -> list:
                 row["wall_time"] = time.perf_counter() - start[i]
                 row["env_steps_per_s"] = (row["env_steps"] - before[i]) / elapsed
                 rows[i] = row
+                for message in watch.check(cfgs[i]["seed"], row):
+                    print(f"\n{message}", file=sys.stderr, flush=True)
             if every and any(r["iteration"] % every == 0 for r in rows.values()):
                 result = evaluate_seeds(algo.policy, state.policy_params, scene,
                                         _keys("validation", cfg0), True, n)  # fmt: skip
@@ -817,6 +882,31 @@ def _train_group(runs, progress: bool, stop) -> list:
 
 _COMPILE_HINT = {"cpu": "1-3 min on 2 cores", "gpu": "30-60 s"}
 """Roughly how long a first compile of a training program and its evaluator takes."""
+
+
+class LossWatch:
+    """Warns once per seed and loss when a loss grows past `factor` times its first logged
+    magnitude (a critic loss of 1e24 trains on with finite numbers, yet is diverging)."""
+
+    def __init__(self, factor: float = 1e6):
+        self.factor = factor
+        self.first: dict[tuple[int, str], float] = {}
+        self.warned: set[tuple[int, str]] = set()
+
+    def check(self, seed: int, row: dict) -> list[str]:
+        messages = []
+        for key, value in row.items():
+            if not key.startswith("loss/") or value is None or not np.isfinite(value):
+                continue
+            first = self.first.setdefault((seed, key), max(abs(value), 1e-3))
+            if abs(value) > self.factor * first and (seed, key) not in self.warned:
+                self.warned.add((seed, key))
+                messages.append(
+                    f"warning: seed {seed}: {key} = {value:.3g} at iteration {row['iteration']}, "
+                    f"over {self.factor:.0e} times its first value ({first:.3g}): training is "
+                    "probably diverging (a lower learning rate?)"
+                )
+        return messages
 
 
 class _StopRequests:

@@ -94,3 +94,32 @@ def test_table_comparisons_and_claims_from_per_seed_results(tmp_path):
     write_runs_csv(tmp_path / "runs.csv", results)
     lines = (tmp_path / "runs.csv").read_text().splitlines()
     assert lines[0].startswith("arm,seed,success,") and len(lines) == 24
+
+
+def test_fixed_average_weights_are_the_time_average_of_the_logged_ones(tmp_path):
+    import json
+
+    from adasac_jax.report import mean_adaptive_weights
+
+    for name, w1 in (("a", 0.40), ("b", 0.44)):
+        run = tmp_path / name
+        run.mkdir()
+        rows = [{"weight/w1": w1, "weight/w2": 0.2, "weight/w3": 0.8 - w1}] * 3
+        (run / "metrics.jsonl").write_text("\n".join(json.dumps(r) for r in rows))
+    assert mean_adaptive_weights([tmp_path / "a", tmp_path / "b"]) == (0.42, 0.2, 0.38)
+    with pytest.raises(ValueError, match="no logged adaptive weights"):
+        (tmp_path / "c").mkdir()
+        (tmp_path / "c" / "metrics.jsonl").write_text(json.dumps({"iteration": 1}))
+        mean_adaptive_weights([tmp_path / "c"])
+
+
+def test_a_loss_growing_a_millionfold_warns_once_naming_it():
+    from adasac_jax.trainer import LossWatch
+
+    watch = LossWatch()
+    assert watch.check(3, {"iteration": 1, "loss/critic": 2.0, "loss/actor": -1.0}) == []
+    assert watch.check(3, {"iteration": 2, "loss/critic": 1.9e6, "loss/actor": None}) == []
+    (message,) = watch.check(3, {"iteration": 3, "loss/critic": 3e24, "loss/actor": -1.2})
+    assert "seed 3: loss/critic = 3e+24 at iteration 3" in message and "first value (2)" in message
+    assert watch.check(3, {"iteration": 4, "loss/critic": 5e33}) == []  # once
+    assert watch.check(4, {"iteration": 1, "loss/critic": 5e33}) == []  # another seed's first

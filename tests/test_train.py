@@ -18,7 +18,7 @@ import time
 import numpy as np
 import pytest
 
-from adasac_jax.trainer import TrainArgs, TrainingDiverged, compile_ahead, train
+from adasac_jax.trainer import TrainArgs, TrainingDiverged, compile_ahead, json_text, train
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 TINY = dict(scene="empty", preset="smoke", eval_episodes=8, progress=False)
@@ -186,7 +186,7 @@ def test_short_run_logs_checkpoints_and_stays_finite(out):
     assert sorted(p.name for p in (run / "checkpoints").iterdir() if p.name.isdigit()) == ["2", "4"]
     assert (run / "policy.msgpack").exists()
     final = strict_load(run / "final.json")
-    assert final == json.loads(json.dumps(summary))
+    assert final == json.loads(json_text(summary))  # NaN written as null
     assert any(r["episode/return"] is None for r in log)  # no episode ended: null, not NaN
     for line in (run / "metrics.jsonl").read_text().splitlines():
         strict_load_text(line)
@@ -359,7 +359,7 @@ def run_cli(*argv, cwd):
         (["--algo", "dqn"], "unknown algorithm 'dqn'"),
         (["--scene", "moon"], "unknown scene 'moon'"),
         (["--num-envs", "-4"], "num_envs must be positive, got -4"),
-        (["--actor-lr", "0"], "actor_lr must be > 0, got 0.0"),
+        (["--actor-lr", "0"], "actor_lr must be > 0 and finite, got 0.0"),
         (
             ["--batch-size", "512", "--buffer-size", "256"],
             "batch_size=512 is larger than buffer_size=256",
@@ -371,9 +371,13 @@ def run_cli(*argv, cwd):
             ["--algo", "ppo", "--num-envs", "6", "--num-minibatches", "5"],
             "num_envs * steps_per_iteration = 192 is not divisible by num_minibatches=5",
         ),
-        (["--algo", "qlearning", "--learning-rate", "-1"], "learning_rate must be > 0, got -1.0"),
+        (
+            ["--algo", "qlearning", "--learning-rate", "-1"],
+            "learning_rate must be > 0 and finite, got -1.0",
+        ),
         (["--algo", "qlearning", "--eps-end", "1.5"], "eps_end must be in [0, 1], got 1.5"),
         (["--activation", "gelu"], "unknown activation 'gelu'; choose one of relu, swish"),
+        (["--critic-lr", "inf"], "critic_lr must be > 0 and finite, got inf"),
         (["--seed", "-1"], "seed must be an integer in [0, 2147483647], got -1"),
         (["--seeds", "0-x"], "bad seed '0-x'"),
         (["--seeds", "0-2", "1"], "a seed is given twice"),
@@ -383,6 +387,7 @@ def run_cli(*argv, cwd):
         (["--reward-weights", "0.4", "0.2", "0.4"], "improved_sac adapts them"),
         (["--eval-every", "-1"], "eval_every must be 0 (off) or positive, got -1"),
         (["--robustness-scenes", "moon"], "unknown scene 'moon'"),
+        (["--resume-from", "3"], "--resume-from needs --resume RUN_DIR"),
     ],
 )
 def test_bad_input_one_line_error(tmp_path, argv, message):
@@ -411,18 +416,43 @@ def test_existing_run_and_corrupt_checkpoint_untouched(out, tmp_path):
     )
     assert (broken / "config.json").read_text() == "{not json"
 
-    damaged = tmp_path / "damaged"
     import shutil
 
+    def damage(run_dir, step):
+        for f in (run_dir / "checkpoints" / str(step) / "state").rglob("*"):
+            if f.is_file() and f.stat().st_size > 100:
+                f.write_bytes(f.read_bytes()[:50])
+
+    steps = sorted(int(p.name) for p in (run / "checkpoints").iterdir() if p.name.isdigit())
+    assert steps == [2, 4]
+    damaged = tmp_path / "damaged"  # every checkpoint corrupt: an error, nothing moved
     shutil.copytree(run, damaged)
-    step_dir = max((p for p in (damaged / "checkpoints").iterdir() if p.name.isdigit()),
-                   key=lambda p: int(p.name))  # fmt: skip
-    for f in (step_dir / "state").rglob("*"):
-        if f.is_file() and f.stat().st_size > 100:
-            f.write_bytes(f.read_bytes()[:50])
+    for step in steps:
+        damage(damaged, step)
     result = run_cli("--resume", str(damaged), cwd=tmp_path)
     assert result.returncode == 2 and "corrupt" in result.stderr, result.stderr[-1500:]
     assert "Traceback" not in result.stderr
+    assert sorted(p.name for p in (damaged / "checkpoints").iterdir() if "_" not in p.name) == [
+        "2",
+        "4",
+    ]
+
+    newest = tmp_path / "newest"  # the latest corrupt: named, moved aside, the older one used
+    shutil.copytree(run, newest)
+    damage(newest, 4)
+    result = run_cli("--resume", str(newest), cwd=tmp_path)
+    assert result.returncode == 0, result.stderr[-1500:]
+    assert "resuming from checkpoint 2, the newest intact one" in result.stderr
+    assert (newest / "checkpoints" / "corrupt_4").is_dir()
+    assert [r["iteration"] for r in rows(newest)] == [1, 2, 3, 4]
+
+    back = tmp_path / "back"  # --resume-from an older checkpoint: later ones moved aside
+    shutil.copytree(run, back)
+    result = run_cli("--resume", str(back), "--resume-from", "2", cwd=tmp_path)
+    assert result.returncode == 0, result.stderr[-1500:]
+    assert "resuming" in result.stderr and (back / "checkpoints" / "abandoned_4").is_dir()
+    result = run_cli("--resume", str(back), "--resume-from", "7", cwd=tmp_path)
+    assert result.returncode == 2 and "no checkpoint 7 in" in result.stderr
 
 
 # Seeds as a batch axis through train.py's loop (tests/test_seeds.py checks every algorithm on
@@ -442,7 +472,10 @@ def assert_rows_close(a_rows, b_rows):
         a, b = comparable(a), comparable(b)
         assert a.keys() == b.keys()
         for key in a:
-            np.testing.assert_allclose(a[key], b[key], err_msg=key, **CLOSE)
+            if a[key] is None or b[key] is None:  # null: no episode ended in the iteration
+                assert a[key] == b[key], key
+            else:
+                np.testing.assert_allclose(a[key], b[key], err_msg=key, **CLOSE)
 
 
 def policy_leaves(run_dir):
@@ -544,3 +577,11 @@ def test_training_and_validation_never_draw_test_layouts(out, monkeypatch):
     assert summary["validation"]["iterations"] == [4, 6]
     mean = np.mean([r["validation/success"] for r in log if r["iteration"] in (4, 6)])
     assert summary["validation"]["success_rate"] == pytest.approx(mean)
+
+
+def test_out_that_is_a_file_is_a_one_line_error(tmp_path):
+    (tmp_path / "README.md").write_text("keep me")
+    result = run_cli("--preset", "smoke", "--out", str(tmp_path / "README.md"), cwd=tmp_path)
+    assert result.returncode == 2 and "Traceback" not in result.stderr
+    assert "cannot create run directory" in result.stderr and "Not a directory" in result.stderr
+    assert (tmp_path / "README.md").read_text() == "keep me"

@@ -55,6 +55,9 @@ def test_table_files_are_well_formed(experiment):
     assert lines[1].startswith("| PPO | 2 |") and lines[2].startswith("| Improved SAC | 2 |")
     assert "(n/a (n < 5))" in lines[1]  # two seeds: no interval
     assert "85.6, 526, 92.75" in lines[1]  # the paper's numbers beside ours
+    assert "Paired differences in test success" in text and "Holm-corrected" in text
+    assert "Adaptive learning rate: the multiplier" in text  # improved SAC's quantiles
+    assert "Sensitivity of convergence episodes" in text
     with (out / "runs.csv").open() as f:
         rows = list(csv.DictReader(f))
     assert [(r["arm"], r["seed"]) for r in rows] == [
@@ -123,12 +126,17 @@ def test_eval_writes_results_and_rejects_bad_input(experiment, monkeypatch, tmp_
         ([run, "--checkpoint", "999"], "no checkpoint 999 in"),
         ([run, "--episodes", "0"], "episodes must be positive, got 0"),
         ([mixed], "holds a ppo policy but the run's config says improved_sac"),
+        ([run, "--split", "train"], "unknown layout set 'train'"),
     ]
     for argv, message in cases:
         assert run_script("eval", [*argv, "--out", tmp_path / "bad"], monkeypatch) == 2
         err = capsys.readouterr().err
         assert message in err and "Traceback" not in err, err
     assert not (tmp_path / "bad").exists()
+    readme = tmp_path / "README.md"
+    readme.write_text("not a folder")
+    assert run_script("eval", [run, "--episodes", "8", "--out", readme / "x"], monkeypatch) == 2
+    assert "is not a directory" in capsys.readouterr().err
 
 
 def test_notebook_executes(experiment, monkeypatch):
