@@ -7,7 +7,7 @@ A loop whose trip count XLA does not know depends on data (MJX's constraint solv
 every env has converged; the auto-reset loops over chunks of the envs that finished). Unless
 XLA records it into a CUDA graph, the GPU runtime copies such a loop's condition to the host on
 every trip and waits for it. (On an H200 that did not limit the env step: recording WHILE and
-CONDITIONAL into CUDA graphs changed its rate by 2% to 4%, docs/benchmarks.md, 2026-12-20.)
+CONDITIONAL into CUDA graphs changed its rate by 2% to 4%, docs/lab/benchmarks.md, 2026-12-20.)
 Compiles for the default backend (the CPU where there is no GPU); one row per loop, by the name
 of the JAX operation it came from.
 """
