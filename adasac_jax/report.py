@@ -32,7 +32,7 @@ def hardware(*details: str) -> str:
         f"device: {device.platform} {device.device_kind} x{jax.device_count()}",
         f"host: {processor_name()}, {os.cpu_count()} cores",
         f"jax {jax.__version__}",
-        *(f"{name} {_version(name)}" for name in ("mujoco", "flax", "optax", "numpy")),
+        *(f"{name} {package_version(name)}" for name in ("mujoco", "flax", "optax", "numpy")),
     ]
     return ", ".join([*named, *details])
 
@@ -49,7 +49,8 @@ def processor_name(cpuinfo_path: str = "/proc/cpuinfo") -> str:
     return platform.processor() or platform.machine()
 
 
-def _version(package: str) -> str:
+def package_version(package: str) -> str:
+    """An installed package's version, or 'not installed'."""
     try:
         return importlib.metadata.version(package)
     except importlib.metadata.PackageNotFoundError:

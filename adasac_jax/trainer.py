@@ -32,6 +32,7 @@ from adasac_jax.algorithms import (
 )
 from adasac_jax.checkpoint import Checkpointer, CheckpointError
 from adasac_jax.evaluation import make_evaluator, summarise
+from adasac_jax.report import package_version
 
 
 class TrainingDiverged(RuntimeError):
@@ -535,15 +536,6 @@ def open_runs(args: TrainArgs) -> list[tuple[pathlib.Path, dict, bool]]:
     return create_runs(args.out, cfgs, [run_name(args, c, len(seeds) > 1) for c in cfgs])
 
 
-def open_run(args: TrainArgs) -> tuple[pathlib.Path, dict, bool]:
-    """Returns (run_dir, resolved config, resuming) of a one-seed run; creates the directory
-    of a new run."""
-    runs = open_runs(args)
-    if len(runs) != 1:
-        raise ValueError(f"{len(runs)} runs given where one was expected")
-    return runs[0]
-
-
 def is_writer() -> bool:
     """Only process 0 writes logs, the config and the final policy (orbax coordinates the
     checkpoints of every process itself)."""
@@ -740,7 +732,12 @@ def _train_group(runs, progress: bool, stop) -> list:
     start = loop_began - offsets
     unit = "env_steps" if cfg0["total_env_steps"] else "episodes"
     budgets = [cfg["total_env_steps"] or cfg["total_episodes"] for cfg in cfgs]
-    host = [jax.device_get(_take(state.counters, i, n)) for i in range(n)]
+
+    def host_counters(state):  # every seed's counters in one transfer
+        counters = jax.device_get(state.counters)
+        return [_take(counters, i, n) for i in range(n)]
+
+    host = host_counters(state)
     done = np.array([budget_reached(cfg, c) for cfg, c in zip(cfgs, host, strict=True)])
     diverged: list[str | None] = [None] * n
     bar = tqdm(
@@ -795,12 +792,12 @@ def _train_group(runs, progress: bool, stop) -> list:
                 for i, row in rows.items():
                     if row["iteration"] % every == 0:
                         row.update(validation_row({k: _take(v, i, n) for k, v in result.items()}))
+            host = host_counters(state)
             for i, row in rows.items():
                 logs[i].write(json_text(row) + "\n")
                 logs[i].flush()
                 if row.get("episodes_finished"):
                     last_rows[i] = row
-                host[i] = jax.device_get(_take(state.counters, i, n))
                 done[i] = budget_reached(cfgs[i], host[i])
                 if row["iteration"] % cfgs[i]["checkpoint_every"] == 0:
                     checkpointers[i].save(row["iteration"], _take(state, i, n))
@@ -870,7 +867,7 @@ def _train_group(runs, progress: bool, stop) -> list:
             wall_time=time.perf_counter() - start[i],
             timings=timings,
             seeds_in_program=n,
-            version=_package_version(),
+            version=package_version("adasac_jax"),
             commit=source_commit(),
         )
         if writer:
@@ -958,15 +955,6 @@ def source_commit() -> str | None:
     except (OSError, subprocess.SubprocessError):
         return os.environ.get("ADASAC_SOURCE_COMMIT") or None
     return head + ("+dirty" if dirty.strip() else "")
-
-
-def _package_version() -> str:
-    import importlib.metadata
-
-    try:
-        return importlib.metadata.version("adasac_jax")
-    except importlib.metadata.PackageNotFoundError:
-        return "unknown"
 
 
 VALIDATION_METRICS = ("success", "collision", "timeout", "return")
