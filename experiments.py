@@ -207,6 +207,7 @@ def report(args: ExperimentArgs, arms: list[str], root: pathlib.Path, seeds: lis
         "report_commit": source_commit(),
         "run_commits": sorted({str(f.get("commit")) for f in finals}),
         "run_versions": sorted({str(f.get("version")) for f in finals}),
+        "run_hardware": sorted({f.get("hardware", "not recorded") for f in finals}),
         "runs": str(root),
         "seeds": seeds,
         "convergence_rule": dataclasses.asdict(rule),
@@ -223,15 +224,15 @@ def report(args: ExperimentArgs, arms: list[str], root: pathlib.Path, seeds: lis
         f"# {args.table}: preset {args.preset}, scene {args.scene}",
         "",
         f"Command: `{meta['command']}`  ",
-        f"Hardware: {meta['hardware']}  ",
-        f"Date: {meta['date']}; runs trained at {', '.join(meta['run_commits'])} "
-        f"(version {', '.join(meta['run_versions'])})",
+        f"Tabulated on: {meta['hardware']}, {meta['date']}  ",
+        f"Runs trained at {', '.join(meta['run_commits'])} (version "
+        f"{', '.join(meta['run_versions'])}) on: {'; '.join(meta['run_hardware'])}",
         "",
         f"Each run's final deterministic policy on the {args.eval_episodes} held-out test "
         f"layouts of {args.scene} (and of {', '.join(args.robustness_scenes) or 'no other'}"
         " scene), the same layouts for every run; validation: mean of each run's last "
         "periodic evaluations on the validation layouts. Mean over seeds [95% percentile-"
-        "bootstrap interval over seeds; n/a below 5 seeds]. Convergence episodes by the rule "
+        "bootstrap interval over seeds; none below 5 seeds]. Convergence episodes by the rule "
         f"of docs/metrics.md (window {args.window}, band {args.band}) on the training "
         "success curve (the same for every reward weighting) and on the return curve, over "
         "the runs that converged. Per-run values: runs.csv.",

@@ -5,7 +5,10 @@ are imported on first use, so that `import adasac_jax.runtime` can set JAX's opt
 JAX starts.
 """
 
-__all__ = ["Policy", "evaluate", "load_policy"]
+__version__ = "0.16.0"
+"""The package version (pyproject.toml reads it from here), recorded in every run's final.json."""
+
+__all__ = ["Policy", "__version__", "evaluate", "load_policy"]
 
 
 def __getattr__(name: str):

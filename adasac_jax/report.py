@@ -319,14 +319,21 @@ def claims(results: list[RunResult]) -> list[str]:
                      f"{said}; measured {c.difference.text(100.0)} points over {c.n} seeds, "
                      f"Welch p = {_p(c.welch_p_holm)} (Holm): **{_verdict_word(c)}**.")  # fmt: skip
     for c in family[len(rows) :]:
-        ref_mean = np.nanmean(list(conv[c.reference].values())) if conv[c.reference] else math.nan
-        pct = 100 * c.difference.value / ref_mean if ref_mean else math.nan
         said = "-28.3%" if c.reference == "sac" else "-51.9%"
-        lines.append(f"- Convergence episodes (training success), {label(c.arm)} vs "
-                     f"{label(c.reference)}: paper {said}; measured {c.difference.text(1.0, 0)} "
-                     f"episodes ({pct:+.1f}% of {label(c.reference)}'s mean) over the {c.n} "
-                     f"seeds where both converged, Welch p = {_p(c.welch_p_holm)} (Holm): "
-                     f"**{_verdict_word(c)}**.")  # fmt: skip
+        head = (f"- Convergence episodes (training success), {label(c.arm)} vs "
+                f"{label(c.reference)}: paper {said}; ")  # fmt: skip
+        if c.n < stats.MIN_SEEDS:
+            lines.append(
+                head + f"both converged under the rule on {c.n} common seed(s), fewer "
+                f"than {stats.MIN_SEEDS}: **not testable** with this rule (the band "
+                "sensitivity rows below show how many converge with a wider band)."
+            )
+            continue
+        ref_mean = float(np.mean(stats.finite(list(conv[c.reference].values()))))
+        lines.append(head + f"measured {c.difference.text(1.0, 0)} episodes "
+                     f"({100 * c.difference.value / ref_mean:+.1f}% of {label(c.reference)}'s "
+                     f"mean) over the {c.n} seeds where both converged, Welch p = "
+                     f"{_p(c.welch_p_holm)} (Holm): **{_verdict_word(c)}**.")  # fmt: skip
     return lines
 
 

@@ -34,7 +34,7 @@ class Estimate:
             return "n/a"
         point = f"{scale * self.value:.{digits}f}"
         if self.interval is None:
-            return f"{point} ({NOT_ENOUGH})"
+            return f"{point} (n = {self.n}, no interval)"
         low, high = (scale * v for v in self.interval)
         return f"{point} [{low:.{digits}f}, {high:.{digits}f}]"
 

@@ -19,6 +19,7 @@ import jax
 import numpy as np
 from tqdm import tqdm
 
+import adasac_jax
 import envs
 from adasac_jax import layouts, parallel, seeds
 from adasac_jax.algorithms import (
@@ -32,7 +33,7 @@ from adasac_jax.algorithms import (
 )
 from adasac_jax.checkpoint import Checkpointer, CheckpointError
 from adasac_jax.evaluation import make_evaluator, summarise
-from adasac_jax.report import package_version
+from adasac_jax.report import hardware
 
 
 class TrainingDiverged(RuntimeError):
@@ -848,6 +849,7 @@ def _train_group(runs, progress: bool, stop) -> list:
         "final_tests_s": ended - tests_began,
         "total_s": ended - began,
     }
+    trained_on = hardware()
     for i in range(n):
         if diverged[i] is not None:
             outcomes.append(RunOutcome(dirs[i], cfgs[i]["seed"], None, diverged[i]))
@@ -867,8 +869,9 @@ def _train_group(runs, progress: bool, stop) -> list:
             wall_time=time.perf_counter() - start[i],
             timings=timings,
             seeds_in_program=n,
-            version=package_version("adasac_jax"),
+            version=adasac_jax.__version__,
             commit=source_commit(),
+            hardware=trained_on,
         )
         if writer:
             _atomic_write(dirs[i] / "test_episodes.json", json_text(episodes).encode())

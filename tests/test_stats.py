@@ -14,7 +14,7 @@ from adasac_jax.report import RunResult, build_table, claims, comparisons, write
 def test_below_five_seeds_intervals_iqm_and_p_improvement_are_not_reported():
     four = [0.8, 0.82, 0.85, 0.9]
     assert stats.mean_estimate(four).interval is None
-    assert stats.mean_estimate(four).text(100) == "84.2 (n/a (n < 5))"
+    assert stats.mean_estimate(four).text(100) == "84.2 (n = 4, no interval)"
     assert math.isnan(stats.iqm_estimate(four).value)
     assert math.isnan(stats.probability_of_improvement(four, four).value)
     five = [*four, 0.7]
@@ -78,7 +78,7 @@ def test_table_comparisons_and_claims_from_per_seed_results(tmp_path):
     results += [result("improved_sac", s, 0.90 + 0.01 * (s % 2), 300 + s) for s in range(10)]
     results += [result("qlearning", s, 0.0) for s in range(3)]
     table = build_table("table2", results)
-    assert "| Q-learning | 3 | 0.0 (n/a (n < 5))" in table
+    assert "| Q-learning | 3 | 0.0 (n = 3, no interval)" in table
     assert "| Improved SAC | 10 | 90.5 [" in table
     rows = comparisons("table2", results)
     assert {(c.arm, c.reference) for c in rows} == {
@@ -94,6 +94,17 @@ def test_table_comparisons_and_claims_from_per_seed_results(tmp_path):
     write_runs_csv(tmp_path / "runs.csv", results)
     lines = (tmp_path / "runs.csv").read_text().splitlines()
     assert lines[0].startswith("arm,seed,success,") and len(lines) == 24
+
+
+def test_a_convergence_claim_with_too_few_converged_seeds_says_not_testable():
+    # SAC converges on 2 seeds only: no percentage of a NaN mean, no verdict, a plain reason.
+    conv_sac = [400.0, 410.0] + [math.nan] * 8
+    results = [result("sac", s, 0.8 + 0.01 * (s % 3), conv_sac[s]) for s in range(10)]
+    results += [result("improved_sac", s, 0.8 + 0.01 * (s % 2), 300 + s) for s in range(10)]
+    text = "\n".join(claims(results))
+    line = next(t for t in text.splitlines() if t.startswith("- Convergence episodes"))
+    assert "both converged under the rule on 2 common seed(s)" in line
+    assert "**not testable**" in line and "nan" not in line.lower()
 
 
 def test_fixed_average_weights_are_the_time_average_of_the_logged_ones(tmp_path):

@@ -6,6 +6,7 @@ the same smoke configs.
 """
 
 import csv
+import importlib.metadata
 import importlib.util
 import json
 import pathlib
@@ -13,6 +14,8 @@ import shutil
 import sys
 
 import pytest
+
+import adasac_jax
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 
@@ -47,13 +50,12 @@ def test_table_files_are_well_formed(experiment):
     out = tmp / "results" / "table2_smoke_empty"
     text = (out / "table.md").read_text()
     assert "Command: `python experiments.py table2 --preset smoke" in text
-    assert "Date:" in text
-    hardware = next(line for line in text.splitlines() if line.startswith("Hardware:"))
-    assert "device: cpu" in hardware and " cores, jax " in hardware  # report.hardware's line
+    tabulated = next(line for line in text.splitlines() if line.startswith("Tabulated on:"))
+    assert "device: cpu" in tabulated and " cores, jax " in tabulated  # report.hardware's line
     lines = [line for line in text.splitlines() if line.startswith("| ")]
     assert lines[0].startswith("| arm | seeds | test success %")
     assert lines[1].startswith("| PPO | 2 |") and lines[2].startswith("| Improved SAC | 2 |")
-    assert "(n/a (n < 5))" in lines[1]  # two seeds: no interval
+    assert "(n = 2, no interval)" in lines[1]  # two seeds: no interval
     assert "85.6, 526, 92.75" in lines[1]  # the paper's numbers beside ours
     assert "Paired differences in test success" in text and "Holm-corrected" in text
     assert "Adaptive learning rate: the multiplier" in text  # improved SAC's quantiles
@@ -74,12 +76,16 @@ def test_table_files_are_well_formed(experiment):
     for run in ("improved_sac_s0", "ppo_s1"):  # per-run data beside the table
         final = json.loads((out / "runs" / run / "final.json").read_text())
         assert final["commit"] is None or len(final["commit"]) >= 40
+        installed = importlib.metadata.version("adasac_jax")
+        assert final["version"] == adasac_jax.__version__ == installed
+        assert final["hardware"].startswith("device: cpu ")
         assert (out / "runs" / run / "test_episodes.json").exists()
     for png in ("curves.png", "bars.png"):
         assert (out / png).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     meta = json.loads((out / "meta.json").read_text())
     assert meta["seeds_finished"] == {"improved_sac": 2, "ppo": 2} and meta["seeds"] == [0, 1]
-    assert meta["run_versions"] and "hardware" in meta and "report_commit" in meta
+    assert meta["run_versions"] == [adasac_jax.__version__] and "report_commit" in meta
+    assert meta["run_hardware"] == [final["hardware"]] and "Runs trained at" in text
 
 
 def test_rerun_skips_finished_runs_and_resumes_unfinished(experiment, monkeypatch):
