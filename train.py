@@ -15,13 +15,19 @@ runtime.apply_defaults()  # before JAX starts; variables the user set are left a
 import tyro  # noqa: E402
 
 from adasac_jax.checkpoint import CheckpointError  # noqa: E402
-from adasac_jax.trainer import Interrupted, TrainArgs, TrainingDiverged, train_runs  # noqa: E402
+from adasac_jax.trainer import (  # noqa: E402
+    Interrupted,
+    TrainArgs,
+    TrainingDiverged,
+    given_flags,
+    train_runs,
+)
 
 
 def main() -> int:
     args = tyro.cli(TrainArgs)
     try:
-        outcomes = train_runs(args)
+        outcomes = train_runs(args, given_flags(args, sys.argv[1:]))
     except Interrupted as err:
         print(str(err), file=sys.stderr)
         return 130

@@ -36,6 +36,9 @@ class Algorithm:
       updates; `metrics["finite/<quantity>"]` flag non-finite values for the NaN guard.
     - `policy(params, obs, key, deterministic) -> action`: the env's continuous action for a
       batch of observations.
+    - `set_learning_rates(state, rates) -> state`: the state with the learning rates of
+      `rates` (names of `learning_rates`, the config's fields) written into its optimiser
+      states, as a resume with a new --actor-lr does; nothing else changes.
     """
 
     config: Any
@@ -43,3 +46,26 @@ class Algorithm:
     prefill: Callable[[Any], Any]
     train_iteration: Callable[[Any], tuple[Any, dict]]
     policy: Callable[..., jax.Array]
+    set_learning_rates: Callable[[Any, dict], Any]
+    learning_rates: tuple[str, ...]
+    """The config fields that are learning rates (what set_learning_rates takes)."""
+
+
+def like(old, value):
+    """`value` as an array of `old`'s dtype, on `old`'s devices (a restored, committed state
+    stays committed, so the next call does not compile again)."""
+    new = jax.numpy.asarray(value, old.dtype)
+    return jax.device_put(new, old.sharding) if isinstance(old, jax.Array) else new
+
+
+def with_learning_rate(opt_state, rate):
+    """An `optax.inject_hyperparams` state with its learning rate replaced by `rate`."""
+    new = like(opt_state.hyperparams["learning_rate"], rate)
+    return opt_state._replace(hyperparams={**opt_state.hyperparams, "learning_rate": new})
+
+
+def check_rates(rates: dict, names: tuple[str, ...]) -> None:
+    unknown = sorted(set(rates) - set(names))
+    if unknown:
+        raise ValueError(f"{', '.join(unknown)} is not a learning rate of this algorithm "
+                         f"({', '.join(names)})")  # fmt: skip

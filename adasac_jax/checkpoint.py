@@ -12,6 +12,21 @@ class CheckpointError(RuntimeError):
     """A checkpoint is missing, incomplete or does not match the run."""
 
 
+class WriteError(CheckpointError):
+    """A file of a run (a checkpoint, the policy, a log) could not be written, for example on
+    a full disk; what was written before it is intact."""
+
+
+def describe(err: BaseException) -> str:
+    """An error in a few words: an OSError's reason ("No space left on device"), else its
+    type and message."""
+    while not isinstance(err, OSError) and err.__cause__ is not None:
+        err = err.__cause__
+    if isinstance(err, OSError) and err.strerror:
+        return err.strerror
+    return f"{type(err).__name__}: {err}"
+
+
 def _pack(tree) -> dict:
     """The non-empty leaves of `tree` keyed by position (orbax cannot write zero-size arrays,
     which MJX data holds for the model parts a scene lacks)."""
@@ -67,8 +82,14 @@ class Checkpointer:
         items = {"state": ocp.args.StandardSave(_pack(_without_buffer(state)))}
         if self.with_buffer and _has_buffer(state):
             items["buffer"] = ocp.args.StandardSave(_pack(state.buffer))
-        self._manager.save(step, args=ocp.args.Composite(**items), force=True)
-        self._manager.wait_until_finished()
+        try:
+            self._manager.save(step, args=ocp.args.Composite(**items), force=True)
+            self._manager.wait_until_finished()
+        except Exception as err:  # orbax passes the file system's errors on, often wrapped
+            raise WriteError(
+                f"cannot write checkpoint {step} in {self.directory} ({describe(err)}); the "
+                "checkpoints before it are kept"
+            ) from err
 
     def restore(self, template, step: int | None = None):
         """Restores into the structure of `template` (a freshly initialised state).

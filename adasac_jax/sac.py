@@ -29,7 +29,7 @@ from adasac_jax.adaptive_lr import (
     adaptive_lr_init,
     adaptive_lr_observe,
 )
-from adasac_jax.agent import Algorithm, PolicyParams
+from adasac_jax.agent import Algorithm, PolicyParams, check_rates, like, with_learning_rate
 from adasac_jax.buffer import BufferState, Transition, buffer_init, buffer_rows, buffer_sample
 from adasac_jax.gradients import gradient_step
 from adasac_jax.networks import GaussianActor, TwinCritic, tanh_gaussian_sample
@@ -323,6 +323,37 @@ def make_sac(config: SACConfig, env, shards: Shards = ONE_DEVICE) -> Algorithm:
         metrics.update({f"finite/{k}": v for k, v in finite.items()})
         return state, metrics
 
+    def set_learning_rates(state: SACState, rates: dict) -> SACState:
+        """actor_lr is the base rate eta_0: the actor's step size becomes the new eta_0 times
+        the adaptive multiplier in use (1 without the adaptive rate)."""
+        check_rates(rates, LEARNING_RATES)
+        if "actor_lr" in rates:
+            eta_0 = like(state.hyper.actor_lr, rates["actor_lr"])
+            state = state.replace(
+                hyper=state.hyper.replace(actor_lr=eta_0),
+                actor_opt_state=with_learning_rate(
+                    state.actor_opt_state, eta_0 * state.lr.multiplier
+                ),
+            )
+        if "critic_lr" in rates:
+            critic = with_learning_rate(state.critic_opt_state, rates["critic_lr"])
+            state = state.replace(critic_opt_state=critic)
+        if "alpha_lr" in rates:
+            state = state.replace(
+                alpha_opt_state=with_learning_rate(state.alpha_opt_state, rates["alpha_lr"])
+            )
+        return state
+
     return Algorithm(
-        config=cfg, init=init, prefill=prefill, train_iteration=train_iteration, policy=policy
+        config=cfg,
+        init=init,
+        prefill=prefill,
+        train_iteration=train_iteration,
+        policy=policy,
+        set_learning_rates=set_learning_rates,
+        learning_rates=LEARNING_RATES,
     )
+
+
+LEARNING_RATES = ("actor_lr", "critic_lr", "alpha_lr")
+"""SACConfig's learning rates."""

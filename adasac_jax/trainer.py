@@ -3,9 +3,11 @@
 from __future__ import annotations
 
 import concurrent.futures
+import contextlib
 import dataclasses
 import functools
 import json
+import math
 import os
 import pathlib
 import signal
@@ -24,6 +26,7 @@ import envs
 from adasac_jax import layouts, parallel, seeds
 from adasac_jax.algorithms import (
     ALGORITHMS,
+    PRESETS,
     TRAIN_FIELDS,
     check_devices,
     family,
@@ -31,7 +34,7 @@ from adasac_jax.algorithms import (
     preset_values,
     switches,
 )
-from adasac_jax.checkpoint import Checkpointer, CheckpointError
+from adasac_jax.checkpoint import Checkpointer, CheckpointError, WriteError, describe
 from adasac_jax.evaluation import make_evaluator, summarise
 from adasac_jax.report import hardware
 
@@ -208,10 +211,16 @@ class TrainArgs:
     """With --resume of one run: continue from this checkpoint (an iteration) instead of the
     latest; the later checkpoints are moved aside (checkpoints/abandoned_<iteration>)."""
     resume: tuple[str, ...] | None = None
-    """Run directories to continue from their latest checkpoints (their saved configs are
-    used); several directories of one program (seeds) continue in one program."""
+    """Run directories to continue from their latest checkpoints with their saved configs;
+    several directories of one program (seeds) continue in one program. A resume may change
+    the budgets, the learning rates, --checkpoint-every, --keep-checkpoints, --eval-episodes,
+    --eval-every and --validation-episodes (each change recorded in config.json's
+    resume_changes); any other setting is refused."""
     progress: bool = True
     """Show a progress bar."""
+    tensorboard: bool = False
+    """Also write every metrics.jsonl scalar as TensorBoard events under RUN_DIR/tensorboard
+    (x axis: env steps); `tensorboard --logdir runs` shows them."""
 
 
 def resolve(args: TrainArgs) -> dict:
@@ -336,6 +345,11 @@ def read_config(run_dir: str | pathlib.Path) -> dict:
         raise CheckpointError(f"{run_dir} is not a run directory (missing config.json)")
     try:
         cfg = json.loads(path.read_text())
+        for key in ("algo", "scene", "preset"):  # what the other checks look up
+            if not isinstance(cfg.get(key), str):
+                raise CheckpointError(f"{path}: setting {key!r} must be a name, got "
+                                      f"{cfg.get(key)!r}")  # fmt: skip
+        family(cfg["algo"])
         cfg["hidden"] = tuple(cfg["hidden"])
         cfg.setdefault("devices", 1)  # runs before data parallelism (0.3)
         cfg.setdefault("obstacle_contacts", True)  # runs before 0.4 simulated them
@@ -345,9 +359,66 @@ def read_config(run_dir: str | pathlib.Path) -> dict:
         for key in DISCRETE_FIELDS:
             cfg[key] = tuple(cfg[key])
         migrate_config(cfg)
-    except (json.JSONDecodeError, KeyError, TypeError) as err:
+    except json.JSONDecodeError as err:
+        raise CheckpointError(f"{path} is corrupt ({err})") from err
+    except KeyError as err:
+        raise CheckpointError(f"{path} lacks the setting {err.args[0]!r}") from err
+    except (TypeError, ValueError) as err:
         raise CheckpointError(f"{path} is corrupt ({type(err).__name__}: {err})") from err
+    check_saved_types(cfg, path)
     return cfg
+
+
+def check_saved_types(cfg: dict, path: pathlib.Path) -> None:
+    """A CheckpointError naming the setting if a saved config lacks one its algorithm's preset
+    has, or holds a value of another type (a string where a number belongs, say)."""
+    if cfg["preset"] not in PRESETS:
+        raise CheckpointError(f"{path}: unknown preset {cfg['preset']!r}")
+    reference = {**preset_values(cfg["preset"], cfg["algo"]), **RUN_SETTINGS}
+    for key, example in reference.items():
+        if key not in cfg:
+            raise CheckpointError(f"{path} lacks the setting {key!r}")
+        value = cfg[key]
+        if value is None and (example is None or key in ("total_episodes", "total_env_steps")):
+            continue
+        if not _same_kind(value, example):
+            raise CheckpointError(f"{path}: setting {key!r} has the wrong type: {value!r} "
+                                  f"(expected {_kind_name(example)})")  # fmt: skip
+
+
+RUN_SETTINGS = dict(seed=0, normalize_obs=True, obstacle_contacts=False, eval_episodes=1,
+                    eval_every=0, validation_episodes=1, validation_last=1,
+                    robustness_scenes=(), stochastic_eval=False, checkpoint_every=1,
+                    checkpoint_buffer=True, keep_checkpoints=1, devices=1,
+                    discrete_linear=(0.0,), discrete_angular=(0.0,),
+                    reward_weights=None)  # fmt: skip
+"""Every saved setting beside the preset's, with an example of its type (None: any)."""
+
+
+def _same_kind(value, example) -> bool:
+    if example is None:  # an optional number or tuple (reward_weights, a budget)
+        return isinstance(value, int | float | tuple | list) and not isinstance(value, bool)
+    if isinstance(example, bool):
+        return isinstance(value, bool)
+    if isinstance(example, int):
+        return isinstance(value, int) and not isinstance(value, bool)
+    if isinstance(example, float):
+        return isinstance(value, int | float) and not isinstance(value, bool)
+    if isinstance(example, tuple | list):
+        return isinstance(value, tuple | list)
+    return isinstance(value, type(example))
+
+
+def _kind_name(example) -> str:
+    if isinstance(example, bool):
+        return "true or false"
+    if isinstance(example, int):
+        return "an integer"
+    if isinstance(example, float):
+        return "a number"
+    if isinstance(example, tuple | list):
+        return "a list"
+    return "a string" if isinstance(example, str) else type(example).__name__
 
 
 def migrate_config(cfg: dict) -> dict:
@@ -420,9 +491,16 @@ def budget_reached(cfg: dict, counters) -> bool:
 
 
 def _atomic_write(path: pathlib.Path, data: bytes) -> None:
+    """Writes `path` whole or not at all (a temporary file, then a rename); WriteError, with
+    the old file intact, if it cannot (a full disk, say)."""
     tmp = path.with_name(path.name + ".tmp")
-    tmp.write_bytes(data)
-    os.replace(tmp, path)
+    try:
+        tmp.write_bytes(data)
+        os.replace(tmp, path)
+    except OSError as err:
+        tmp.unlink(missing_ok=True)
+        raise WriteError(f"cannot write {path} ({describe(err)}); the files written before "
+                         "it are kept") from err  # fmt: skip
 
 
 def _read_metrics(path: pathlib.Path, up_to_iteration: int) -> list[dict]:
@@ -471,16 +549,64 @@ def run_name(args: TrainArgs, cfg: dict, several: bool) -> str:
     return f"{args.name}_s{cfg['seed']}" if several else args.name
 
 
-def open_resume(run_dir: str | pathlib.Path, args: TrainArgs | None = None) -> dict:
-    """The saved config of a run to continue, with the budgets of `args` where set."""
+RESUME_FLAGS = ("total_episodes", "total_env_steps", "actor_lr", "critic_lr", "alpha_lr",
+                "learning_rate", "checkpoint_every", "keep_checkpoints", "eval_episodes",
+                "eval_every", "validation_episodes")  # fmt: skip
+"""Run settings a resume may change; each change is recorded in config.json's resume_changes
+with the iteration it took effect. Learning rates are written into the restored optimiser
+state (algorithm.set_learning_rates)."""
+
+HOW_TO_RESUME = ("resume", "resume_from", "devices", "progress", "tensorboard",
+                 "coordinator_address", "num_processes", "process_id")  # fmt: skip
+"""Flags that say how to continue, not what the run is (--devices must match the run's)."""
+
+
+def given_flags(args: TrainArgs, argv: list[str] | None = None) -> set[str]:
+    """The TrainArgs fields set on the command line `argv` (--flag, --flag=value,
+    --no-flag), or, without argv, those that differ from TrainArgs's defaults."""
+    names = {f.name for f in dataclasses.fields(TrainArgs)}
+    if argv is None:
+        defaults = TrainArgs()
+        return {n for n in names if getattr(args, n) != getattr(defaults, n)}
+    given = set()
+    for token in argv:
+        if not token.startswith("--"):
+            continue
+        name = token[2:].split("=", 1)[0].replace("-", "_")
+        if name not in names and name.startswith("no_") and name[3:] in names:
+            name = name[3:]
+        if name in names:
+            given.add(name)
+    return given
+
+
+def check_resume_flags(given: set[str]) -> None:
+    """A ValueError naming the first flag a resume cannot apply."""
+    for name in sorted(given - set(RESUME_FLAGS) - set(HOW_TO_RESUME)):
+        flag = "--" + name.replace("_", "-")
+        allowed = ", ".join("--" + k.replace("_", "-") for k in RESUME_FLAGS)
+        raise ValueError(f"{flag} cannot change on --resume: a run keeps the settings it was "
+                         f"trained with (a resume may change {allowed}); start a new run "
+                         "for another value")  # fmt: skip
+
+
+def open_resume(run_dir: str | pathlib.Path, args: TrainArgs | None = None,
+                given: set[str] | None = None) -> dict:  # fmt: skip
+    """The saved config of a run to continue, with the RESUME_FLAGS of `args` that were
+    given (`given`, default: those differing from TrainArgs's defaults) applied."""
     run_dir = pathlib.Path(run_dir)
     if not (run_dir / "config.json").exists():
         raise CheckpointError(f"no run to resume at {run_dir} (missing config.json)")
     cfg = read_config(run_dir)
     if args is not None:
-        for key in ("total_episodes", "total_env_steps"):  # a resume may extend the budget
-            if getattr(args, key) is not None:
-                cfg[key] = getattr(args, key)
+        given = given_flags(args) if given is None else given
+        check_resume_flags(given)
+        for key in RESUME_FLAGS:
+            if key not in given:
+                continue
+            if key not in cfg:
+                raise not_applicable(key, cfg["algo"])
+            cfg[key] = getattr(args, key)
         if args.devices is not None and args.devices != cfg["devices"]:
             raise ValueError(
                 f"{run_dir} was trained on {cfg['devices']} device(s); resume it with "
@@ -489,6 +615,12 @@ def open_resume(run_dir: str | pathlib.Path, args: TrainArgs | None = None) -> d
     validate(cfg)
     check_available_devices(cfg)
     return cfg
+
+
+def resume_changes(saved: dict, cfg: dict) -> dict:
+    """{setting: {"from": saved value, "to": new value}} for the RESUME_FLAGS `cfg` changes."""
+    return {key: {"from": saved.get(key), "to": cfg[key]} for key in RESUME_FLAGS
+            if key in cfg and saved.get(key) != cfg[key]}  # fmt: skip
 
 
 def create_runs(out: str | pathlib.Path, cfgs: list[dict], names: list[str]) -> list:
@@ -512,14 +644,15 @@ def create_runs(out: str | pathlib.Path, cfgs: list[dict], names: list[str]) -> 
     return [(run_dir, cfg, False) for run_dir, cfg in zip(dirs, cfgs, strict=True)]
 
 
-def open_runs(args: TrainArgs) -> list[tuple[pathlib.Path, dict, bool]]:
+def open_runs(args: TrainArgs, given: set[str] | None = None) -> list:
     """[(run_dir, resolved config, resuming)] of the runs `args` asks for: the directories
-    of --resume, or new ones (one per seed of --seeds, else --seed)."""
+    of --resume (with the flags in `given` applied, see open_resume), or new ones (one per
+    seed of --seeds, else --seed)."""
     if args.resume is not None:
         dirs = [args.resume] if isinstance(args.resume, str | pathlib.Path) else args.resume
         if not dirs:
             raise ValueError("--resume needs a run directory")
-        runs = [(pathlib.Path(d), open_resume(d, args), True) for d in dirs]
+        runs = [(pathlib.Path(d), open_resume(d, args, given), True) for d in dirs]
         if args.resume_from is not None:
             if len(runs) != 1:
                 raise ValueError("--resume-from takes one run directory")
@@ -566,10 +699,12 @@ def train(args: TrainArgs) -> dict:
     return outcome.summary
 
 
-def train_runs(args: TrainArgs) -> list[RunOutcome]:
-    """Runs (or resumes) every run `args` asks for as one program (the seeds a batch axis)."""
+def train_runs(args: TrainArgs, given: set[str] | None = None) -> list[RunOutcome]:
+    """Runs (or resumes) every run `args` asks for as one program (the seeds a batch axis);
+    `given`: the flags set on the command line (given_flags), for a resume."""
     parallel.initialize_distributed(args.coordinator_address, args.num_processes, args.process_id)
-    return train_group(open_runs(args), progress=args.progress)
+    runs = open_runs(args, given)
+    return train_group(runs, progress=args.progress, tensorboard=args.tensorboard)
 
 
 SAME_IN_A_GROUP = ("eval_episodes", "eval_every", "validation_episodes", "validation_last",
@@ -657,7 +792,8 @@ def _seed_values(metrics: dict, i: int, n: int) -> dict:
     return {k: (np.asarray(v)[i] if n > 1 else np.asarray(v)).item() for k, v in metrics.items()}
 
 
-def train_group(runs: list[tuple[pathlib.Path, dict, bool]], progress: bool = True) -> list:
+def train_group(runs: list[tuple[pathlib.Path, dict, bool]], progress: bool = True,
+                tensorboard: bool = False) -> list:  # fmt: skip
     """Trains the runs (new or resumed, one seed each) of one program together and evaluates
     them; returns a RunOutcome per run. With several seeds the whole training state has a
     leading seed axis: a seed whose budget is reached (or that diverged) is masked, taking
@@ -666,12 +802,12 @@ def train_group(runs: list[tuple[pathlib.Path, dict, bool]], progress: bool = Tr
     and Interrupted raised."""
     stop = _StopRequests()
     try:
-        return _train_group(runs, progress, stop)
+        return _train_group(runs, progress, stop, tensorboard)
     finally:
         stop.restore()
 
 
-def _train_group(runs, progress: bool, stop) -> list:
+def _train_group(runs, progress: bool, stop, tensorboard: bool = False) -> list:
     began = time.perf_counter()
     check_group(runs)
     n = len(runs)
@@ -701,11 +837,21 @@ def _train_group(runs, progress: bool, stop) -> list:
         rows = []
         if resuming and checkpointers[i].latest_step() is not None:
             seed_state, had_buffer = restore_intact(checkpointers[i], _take(state, i, n))
+            changes = resume_changes(read_config(run_dir), cfgs[i])
+            rates = {k: c["to"] for k, c in changes.items() if k in algo.learning_rates}
+            seed_state = algo.set_learning_rates(seed_state, rates)
             state = _put(state, i, n, seed_state)
             fresh[i] = not had_buffer  # refill a replay buffer that was not saved (n == 1)
+            iteration = int(seed_state.counters.iteration)
+            if changes:
+                record = {"iteration": iteration, **changes}
+                cfgs[i]["resume_changes"] = [*cfgs[i].get("resume_changes", []), record]
+                if writer:
+                    _atomic_write(run_dir / "config.json", json_text(cfgs[i], indent=2).encode())
             if is_writer():
-                print(f"resuming {run_dir} from iteration {int(seed_state.counters.iteration)}",
-                      file=sys.stderr, flush=True)  # fmt: skip
+                changed = "".join(f"; {k} {c['from']} -> {c['to']}" for k, c in changes.items())
+                print(f"resuming {run_dir} from iteration {iteration}{changed}", file=sys.stderr,
+                      flush=True)  # fmt: skip
             rows = _read_metrics(metrics_path, int(seed_state.counters.iteration))
             offsets[i] = rows[-1]["wall_time"] if rows else 0.0
             if writer:
@@ -748,6 +894,8 @@ def _train_group(runs, progress: bool, stop) -> list:
     count = [min(int(getattr(c, unit)), b) for c, b in zip(host, budgets, strict=True)]
     bar.update(sum(count))
     logs = [(d / "metrics.jsonl").open("a") if writer else open(os.devnull, "w") for d in dirs]
+    boards = [TensorBoard(d, int(c.env_steps)) if tensorboard and writer else None
+              for d, c in zip(dirs, host, strict=True)]  # fmt: skip
     last_rows: list[dict | None] = [None] * n  # each seed's latest row with finished episodes
     watch = LossWatch()
     try:
@@ -765,8 +913,12 @@ def _train_group(runs, progress: bool, stop) -> list:
                        if k.startswith("finite/") and not v]  # fmt: skip
                 if bad:
                     kept = checkpointers[i].latest_step()
+                    lower = " ".join(f"--{k.replace('_', '-')} {cfgs[i][k] / 10:g}"
+                                     for k in algo.learning_rates)  # fmt: skip
                     where = (
-                        f"the last good checkpoint ({kept}) in {checkpointers[i].directory} is kept"
+                        f"the last good checkpoint ({kept}) in {checkpointers[i].directory} is "
+                        f"kept; continue from it with lower learning rates, for example "
+                        f"python train.py --resume {dirs[i]} {lower}"
                         if kept is not None
                         else f"no checkpoint was written yet: remove {dirs[i]} to start again"
                     )
@@ -795,8 +947,16 @@ def _train_group(runs, progress: bool, stop) -> list:
                         row.update(validation_row({k: _take(v, i, n) for k, v in result.items()}))
             host = host_counters(state)
             for i, row in rows.items():
-                logs[i].write(json_text(row) + "\n")
-                logs[i].flush()
+                try:
+                    logs[i].write(json_text(row) + "\n")
+                    logs[i].flush()
+                    if boards[i] is not None:
+                        boards[i].write(row)
+                except OSError as err:
+                    raise WriteError(
+                        f"cannot write {dirs[i] / 'metrics.jsonl'} "
+                        f"({describe(err)}); the checkpoints are kept"
+                    ) from err
                 if row.get("episodes_finished"):
                     last_rows[i] = row
                 done[i] = budget_reached(cfgs[i], host[i])
@@ -814,8 +974,9 @@ def _train_group(runs, progress: bool, stop) -> list:
     finally:
         stop.restore()
         bar.close()
-        for log in logs:
-            log.close()
+        for log in [*logs, *(b for b in boards if b is not None)]:
+            with contextlib.suppress(OSError):  # a full disk: WriteError already says so
+                log.close()
     if stop.requested:  # checkpoint every seed where it stands, then say how to continue
         for i in range(n):
             iteration = int(host[i].iteration)
@@ -882,6 +1043,26 @@ def _train_group(runs, progress: bool, stop) -> list:
 
 _COMPILE_HINT = {"cpu": "1-3 min on 2 cores", "gpu": "30-60 s"}
 """Roughly how long a first compile of a training program and its evaluator takes."""
+
+
+class TensorBoard:
+    """TensorBoard events of one run's metrics rows (tensorboardX, a dependency of brax).
+    On a resume, events past the checkpoint it continues from are dropped (purge_step)."""
+
+    def __init__(self, run_dir: pathlib.Path, env_steps: int):
+        from tensorboardX import SummaryWriter
+
+        self._writer = SummaryWriter(str(run_dir / "tensorboard"), purge_step=env_steps or None)
+
+    def write(self, row: dict) -> None:
+        step = int(row["env_steps"])
+        for key, value in row.items():
+            if key != "env_steps" and isinstance(value, int | float) and math.isfinite(value):
+                self._writer.add_scalar(key, value, global_step=step)
+        self._writer.flush()
+
+    def close(self) -> None:
+        self._writer.close()
 
 
 class LossWatch:
@@ -1015,8 +1196,8 @@ def _keys(split: str, cfg: dict) -> jax.Array:
     return layouts.episode_keys(split, episodes)
 
 
-_NOT_IN_PROGRAM = ("total_episodes", "total_env_steps", "checkpoint_every", "seed", "preset",
-                   *SAME_IN_A_GROUP)  # fmt: skip
+_NOT_IN_PROGRAM = ("total_episodes", "total_env_steps", "checkpoint_every", "keep_checkpoints",
+                   "seed", "preset", "resume_changes", *SAME_IN_A_GROUP)  # fmt: skip
 
 
 def _program_key(cfg: dict) -> dict:

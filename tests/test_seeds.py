@@ -3,6 +3,8 @@ the one-seed program of seed k, for SAC, improved SAC, PPO and Q-learning, with 
 at different iterations. (tests/test_train.py runs the same on the MJX env through train.py's
 loop, checkpoints and resume.)"""
 
+import dataclasses
+
 import jax
 import numpy as np
 import pytest
@@ -85,3 +87,27 @@ def test_seeds_differ_from_each_other(runs):
     first = [np.asarray(leaf) for leaf in jax.tree.leaves(alone[0][0].policy_params)]
     second = [np.asarray(leaf) for leaf in jax.tree.leaves(alone[1][0].policy_params)]
     assert any(not np.allclose(a, b) for a, b in zip(first, second, strict=True))
+
+
+NEW_RATES = {"sac": dict(actor_lr=1e-3, critic_lr=2e-3, alpha_lr=5e-4),
+             "ppo": dict(learning_rate=1e-3), "qlearning": dict(learning_rate=1e-3)}  # fmt: skip
+
+
+@pytest.mark.parametrize("name", list(NEW_RATES))
+def test_rates_written_into_a_state_train_as_if_configured_from_the_start(name):
+    """What a resume with --actor-lr (or --learning-rate) does: the rates are state, not
+    program, so the old program on the rewritten state equals a program built with them."""
+    make, config, env_cls = CASES[name]
+    env = envs.AutoReset(env_cls())
+    old, new = make(config, env), make(dataclasses.replace(config, **NEW_RATES[name]), env)
+    key = jax.random.PRNGKey(3)
+    states = []
+    for algo, rates in ((old, NEW_RATES[name]), (new, {})):
+        state = algo.set_learning_rates(jax.jit(algo.init)(key), rates)
+        state, _ = jax.jit(algo.train_iteration)(jax.jit(algo.prefill)(state))
+        states.append(state)
+    assert set(old.learning_rates) == set(NEW_RATES[name])
+    jax.tree.map(np.testing.assert_array_equal, *states)
+    other = "learning_rate" if name == "sac" else "actor_lr"
+    with pytest.raises(ValueError, match=f"{other} is not a learning rate of this algorithm"):
+        old.set_learning_rates(states[0], {other: 1e-3})

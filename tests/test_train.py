@@ -6,10 +6,12 @@ cores); runs of the same config in this process share the compiled program, so t
 tests all run improved SAC (plain SAC's MJX run is tests/multidevice_checks.py's).
 """
 
+import errno
 import json
 import logging
 import os
 import pathlib
+import re
 import signal
 import subprocess
 import sys
@@ -18,7 +20,17 @@ import time
 import numpy as np
 import pytest
 
-from adasac_jax.trainer import TrainArgs, TrainingDiverged, compile_ahead, json_text, train
+from adasac_jax.trainer import (
+    TrainArgs,
+    TrainingDiverged,
+    compile_ahead,
+    given_flags,
+    json_text,
+    read_config,
+    resolve,
+    train,
+    train_runs,
+)
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 TINY = dict(scene="empty", preset="smoke", eval_episodes=8, progress=False)
@@ -223,6 +235,179 @@ def test_resume_equals_uninterrupted_run(out, caplog):
     ).read_bytes()
 
 
+def test_resume_applies_new_rates_budget_and_cadence_and_records_them(out):
+    """A resume may change the rates (written into the restored optimiser state), the
+    budget, the checkpoint cadence and the test episodes; config.json records each change."""
+    common = dict(algo="improved_sac", out=str(out), checkpoint_every=3, **TINY)
+    train(TrainArgs(total_env_steps=400, name="retuned", **common))  # 3 iterations
+    run = out / "retuned"
+    given = {"resume", "total_env_steps", "actor_lr", "critic_lr", "checkpoint_every",
+             "eval_episodes", "progress"}  # fmt: skip
+    args = TrainArgs(resume=str(run), total_env_steps=720, actor_lr=1e-4, critic_lr=2e-4,
+                     checkpoint_every=2, eval_episodes=4, progress=False)  # fmt: skip
+    (outcome,) = train_runs(args, given)
+    log = rows(run)
+    assert [r["iteration"] for r in log] == [1, 2, 3, 4, 5, 6, 7]
+    for r in log:  # the actor's step size is eta_0 times the adaptive multiplier
+        eta_0 = 3e-4 if r["iteration"] <= 3 else 1e-4
+        assert r["actor_lr"] == pytest.approx(eta_0 * r["lr_multiplier"], rel=1e-5)
+    config = strict_load(run / "config.json")
+    assert config["actor_lr"] == 1e-4 and config["total_env_steps"] == 720
+    assert config["resume_changes"] == [{
+        "iteration": 3,
+        "total_env_steps": {"from": 400, "to": 720},
+        "actor_lr": {"from": 3e-4, "to": 1e-4},
+        "critic_lr": {"from": 3e-4, "to": 2e-4},
+        "checkpoint_every": {"from": 3, "to": 2},
+        "eval_episodes": {"from": 8, "to": 4},
+    }]  # fmt: skip
+    steps = sorted(int(p.name) for p in (run / "checkpoints").iterdir() if p.name.isdigit())
+    assert steps == [4, 6, 7]  # every 2 from the resume and the last, 3 kept
+    assert outcome.summary["eval"]["episodes"]["value"] == 4
+
+
+def test_resume_refuses_a_setting_it_cannot_change_and_leaves_the_run(out):
+    run = out / "retuned_refused"
+    run.mkdir()
+    config = resolve(TrainArgs(algo="improved_sac", **TINY))  # a run directory, before training
+    (run / "config.json").write_text(json_text(config, indent=2))
+    before = (run / "config.json").read_bytes()
+    result = run_cli("--resume", str(run), "--scene", "dense", "--actor-lr", "1e-4", cwd=out)
+    assert result.returncode == 2 and "Traceback" not in result.stderr
+    assert "error: --scene cannot change on --resume" in result.stderr
+    assert "--actor-lr" in result.stderr  # the message lists what a resume may change
+    result = run_cli("--resume", str(run), "--clip-eps=0.3", cwd=out)
+    assert result.returncode == 2 and "--clip-eps cannot change on --resume" in result.stderr
+    result = run_cli("--resume", str(run), "--learning-rate", "1e-3", cwd=out)
+    assert result.returncode == 2
+    assert "--learning-rate does not apply to algorithm 'improved_sac'" in result.stderr
+    assert (run / "config.json").read_bytes() == before
+
+
+def test_given_flags_reads_the_command_line_forms():
+    argv = ["--resume", "runs/a", "--actor-lr=1e-4", "--no-progress", "--eval-episodes", "5"]
+    args = TrainArgs()
+    assert given_flags(args, argv) == {"resume", "actor_lr", "progress", "eval_episodes"}
+    changed = TrainArgs(resume=("runs/a",), critic_lr=1e-3)
+    assert given_flags(changed) == {"resume", "critic_lr"}
+
+
+def run_train_py(argv, monkeypatch):
+    """train.py's main() in this process (it shares the programs compiled here)."""
+    import importlib.util
+
+    from adasac_jax import runtime
+
+    monkeypatch.setattr(runtime, "apply_defaults", lambda *a, **k: {})
+    spec = importlib.util.spec_from_file_location("train_script", ROOT / "train.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    monkeypatch.setattr(sys, "argv", ["train.py", *map(str, argv)])
+    return module.main()
+
+
+def full_disk(*args, **kwargs):
+    raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+
+
+def test_a_full_disk_at_a_checkpoint_is_one_line_and_the_run_resumes(out, monkeypatch, capsys):
+    import orbax.checkpoint as ocp
+
+    save = ocp.CheckpointManager.save
+
+    def sixth_fails(self, step, **kwargs):
+        return full_disk() if step >= 6 else save(self, step, **kwargs)
+
+    monkeypatch.setattr(ocp.CheckpointManager, "save", sixth_fails)
+    argv = ["--algo", "improved_sac", "--scene", "empty", "--preset", "smoke", "--eval-episodes",
+            "8", "--no-progress", "--total-env-steps", "640", "--checkpoint-every", "3",
+            "--out", out, "--name", "disk_full_checkpoint"]  # fmt: skip
+    assert run_train_py(argv, monkeypatch) == 2
+    err = capsys.readouterr().err.strip().splitlines()[-1]
+    run = out / "disk_full_checkpoint"
+    assert err.startswith(f"error: cannot write checkpoint 6 in {run / 'checkpoints'}")
+    assert "(No space left on device); the checkpoints before it are kept" in err
+    assert sorted(p.name for p in (run / "checkpoints").iterdir() if p.name.isdigit()) == ["3"]
+    monkeypatch.setattr(ocp.CheckpointManager, "save", save)  # space freed
+    assert run_train_py(["--resume", run, "--no-progress"], monkeypatch) == 0
+    assert "resuming" in capsys.readouterr().err and (run / "final.json").exists()
+
+
+def test_a_full_disk_at_the_policy_is_one_line_and_a_resume_writes_it(out, monkeypatch, capsys):
+    write_bytes = pathlib.Path.write_bytes
+
+    def policy_fails(self, data):
+        return full_disk() if self.name == "policy.msgpack.tmp" else write_bytes(self, data)
+
+    monkeypatch.setattr(pathlib.Path, "write_bytes", policy_fails)
+    argv = ["--algo", "improved_sac", "--scene", "empty", "--preset", "smoke", "--eval-episodes",
+            "8", "--no-progress", "--total-env-steps", "400", "--checkpoint-every", "3",
+            "--out", out, "--name", "disk_full_policy"]  # fmt: skip
+    assert run_train_py(argv, monkeypatch) == 2
+    run = out / "disk_full_policy"
+    err = capsys.readouterr().err.strip().splitlines()[-1]
+    assert err == (f"error: cannot write {run / 'policy.msgpack'} (No space left on device); "
+                   "the files written before it are kept")  # fmt: skip
+    assert not (run / "policy.msgpack.tmp").exists() and not (run / "final.json").exists()
+    monkeypatch.setattr(pathlib.Path, "write_bytes", write_bytes)
+    assert run_train_py(["--resume", run, "--no-progress"], monkeypatch) == 0
+    assert (run / "policy.msgpack").exists() and (run / "final.json").exists()
+
+
+@pytest.mark.parametrize(
+    "edit, message",
+    [
+        (lambda c: c.update(num_envs="eight"), "setting 'num_envs' has the wrong type: 'eight'"),
+        (lambda c: c.pop("batch_size"), "lacks the setting 'batch_size'"),
+        (lambda c: c.pop("hidden"), "lacks the setting 'hidden'"),
+        (lambda c: c.update(learn_alpha="yes"), "'learn_alpha' has the wrong type: 'yes'"),
+        (lambda c: c.update(algo=3), "setting 'algo' must be a name, got 3"),
+    ],
+)
+def test_a_hand_edited_config_names_the_setting(tmp_path, edit, message):
+    from adasac_jax.checkpoint import CheckpointError
+
+    config = dict(resolve(TrainArgs(algo="improved_sac", **TINY)))
+    edit(config)
+    (tmp_path / "config.json").write_text(json_text(config))
+    with pytest.raises(CheckpointError, match=re.escape(message)):
+        read_config(tmp_path)
+
+
+def tensorboard_scalars(run_dir):
+    """{tag: [(step, value)]} from the TFRecord event files of run_dir/tensorboard."""
+    import struct
+
+    from tensorboardX.proto.event_pb2 import Event
+
+    scalars = {}
+    for path in sorted((run_dir / "tensorboard").glob("events.out.tfevents.*")):
+        data = path.read_bytes()
+        offset = 0
+        while offset < len(data):
+            (length,) = struct.unpack("<Q", data[offset : offset + 8])
+            event = Event.FromString(data[offset + 12 : offset + 12 + length])
+            offset += 12 + length + 4  # length, its CRC, the record, its CRC
+            for value in event.summary.value:
+                scalars.setdefault(value.tag, []).append((event.step, value.simple_value))
+    return scalars
+
+
+def test_tensorboard_events_hold_every_logged_scalar(out):
+    args = TrainArgs(algo="improved_sac", total_env_steps=400, out=str(out), name="board",
+                     tensorboard=True, **TINY)  # fmt: skip
+    train(args)
+    log = rows(out / "board")
+    scalars = tensorboard_scalars(out / "board")
+    assert scalars["loss/critic"] == [
+        (r["env_steps"], pytest.approx(r["loss/critic"], rel=1e-6)) for r in log
+    ]
+    assert {"loss/actor", "alpha", "lr_multiplier", "weight/w1", "actor_lr"} <= set(scalars)
+    assert "episode/return" not in scalars or all(
+        np.isfinite(v) for _, v in scalars["episode/return"]
+    )
+
+
 BASELINE_KEYS = {"ppo": ("loss/policy", "loss/value", "entropy", "approx_kl"),
                  "qlearning": ("loss/td", "q_mean", "epsilon")}  # fmt: skip
 
@@ -342,6 +527,10 @@ def test_divergence_stops_with_named_quantity_and_keeps_checkpoint(out):
     diverged_at = int(str(err.value).split("at iteration ")[1].split(";")[0])
     saved = [int(p.name) for p in (out / "diverge" / "checkpoints").glob("*") if p.name.isdigit()]
     assert all(step < diverged_at for step in saved)  # the bad state was never saved
+    if saved:  # how to go on from it, with rates a tenth of the run's
+        assert f"python train.py --resume {out / 'diverge'} --actor-lr 1e+29" in str(err.value)
+    else:
+        assert f"no checkpoint was written yet: remove {out / 'diverge'}" in str(err.value)
     assert "parameters" in str(err.value) or "loss" in str(err.value)
 
 
