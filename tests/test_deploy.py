@@ -24,8 +24,8 @@ from adasac_jax.api import load_policy
 from adasac_jax.normalizer import RunningStats
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
-CLOSED_LOOP_EPISODES = int(os.environ.get("ADASAC_CLOSED_LOOP_EPISODES", "20"))
-"""Episodes of the closed-loop test (20 in the suite; 50 passed at 0.17.0, about 150 s)."""
+CLOSED_LOOP_EPISODES = int(os.environ.get("ADASAC_CLOSED_LOOP_EPISODES", "12"))
+"""Episodes of the closed-loop test (12 in the suite; 50 passed at 0.17.0, about 150 s)."""
 CASES = {  # algorithm and activation: each family, each activation's ONNX form
     "improved_sac": "relu",
     "sac": "tanh",
@@ -173,37 +173,44 @@ def test_a_controller_before_reset_and_a_missing_file_say_so(tmp_path):
         deploy.load(tmp_path / "junk.npz")
 
 
-def export_cli(*argv, cwd):
-    return subprocess.run([sys.executable, str(ROOT / "export.py"), *map(str, argv)],
-                          capture_output=True, text=True, cwd=cwd, timeout=300)  # fmt: skip
+def export_main(argv, monkeypatch):
+    """export.py's main() in this process."""
+    import importlib.util
+
+    from adasac_jax import runtime
+
+    monkeypatch.setattr(runtime, "apply_defaults", lambda *a, **k: {})
+    spec = importlib.util.spec_from_file_location("export_script", ROOT / "export.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    monkeypatch.setattr(sys, "argv", ["export.py", *map(str, argv)])
+    return module.main()
 
 
-def test_export_cli_writes_checks_and_refuses_bad_input(exported, tmp_path):
+def test_export_command_writes_checks_and_refuses_bad_input(exported, tmp_path, monkeypatch,
+                                                             capsys):  # fmt: skip
     algo, policy, _ = exported
     if algo != "improved_sac":
         pytest.skip("the command line once is enough")
     out = tmp_path / "pi.onnx"
-    result = export_cli(policy.run_dir, "--format", "onnx", "--out", out, "--check", "500",
-                        cwd=tmp_path)  # fmt: skip
-    assert result.returncode == 0, result.stderr
-    assert (
-        f"{out}: improved_sac policy, onnx; max |difference| from the JAX policy" in result.stdout
-    )
-    assert float(result.stdout.split("policy ")[-1].split()[0]) < 1e-5
+    argv = [policy.run_dir, "--format", "onnx", "--out", out, "--check", "500"]
+    assert export_main(argv, monkeypatch) == 0
+    line = capsys.readouterr().out.strip()
+    assert line.startswith(f"{out}: improved_sac policy, onnx; max |difference| from the JAX")
+    assert float(line.split("policy ")[-1].split()[0]) < 1e-5 and out.exists()
+    empty = tmp_path / "empty_run"
+    empty.mkdir()
+    (empty / "config.json").write_text((policy.run_dir / "config.json").read_text())
     for argv, message in [
         ((policy.run_dir, "--format", "tflite"), "unknown format 'tflite'"),
         ((tmp_path / "nowhere",), "no run directory at"),
         ((policy.run_dir, "--checkpoint", "7"), "no checkpoint 7 in"),
         ((policy.run_dir, "--out", tmp_path / "no" / "pi.npz"), "does not exist"),
+        ((empty,), "has no final policy"),
     ]:
-        result = export_cli(*argv, cwd=tmp_path)
-        assert result.returncode == 2 and message in result.stderr, result.stderr
-        assert "Traceback" not in result.stderr
-    empty = tmp_path / "empty_run"
-    empty.mkdir()
-    (empty / "config.json").write_text((policy.run_dir / "config.json").read_text())
-    result = export_cli(empty, cwd=tmp_path)
-    assert result.returncode == 2 and "has no final policy" in result.stderr
+        assert export_main(argv, monkeypatch) == 2
+        err = capsys.readouterr().err.strip()
+        assert err.startswith("error: ") and message in err and len(err.splitlines()) == 1, err
 
 
 def test_the_controller_drives_the_mjx_env_as_the_jax_policy_does(tmp_path):

@@ -266,21 +266,22 @@ def test_resume_applies_new_rates_budget_and_cadence_and_records_them(out):
     assert outcome.summary["eval"]["episodes"]["value"] == 4
 
 
-def test_resume_refuses_a_setting_it_cannot_change_and_leaves_the_run(out):
+def test_resume_refuses_a_setting_it_cannot_change_and_leaves_the_run(out, monkeypatch, capsys):
     run = out / "retuned_refused"
     run.mkdir()
     config = resolve(TrainArgs(algo="improved_sac", **TINY))  # a run directory, before training
     (run / "config.json").write_text(json_text(config, indent=2))
     before = (run / "config.json").read_bytes()
-    result = run_cli("--resume", str(run), "--scene", "dense", "--actor-lr", "1e-4", cwd=out)
-    assert result.returncode == 2 and "Traceback" not in result.stderr
-    assert "error: --scene cannot change on --resume" in result.stderr
-    assert "--actor-lr" in result.stderr  # the message lists what a resume may change
-    result = run_cli("--resume", str(run), "--clip-eps=0.3", cwd=out)
-    assert result.returncode == 2 and "--clip-eps cannot change on --resume" in result.stderr
-    result = run_cli("--resume", str(run), "--learning-rate", "1e-3", cwd=out)
-    assert result.returncode == 2
-    assert "--learning-rate does not apply to algorithm 'improved_sac'" in result.stderr
+    errors = []
+    for argv, message in [
+        (["--scene", "dense", "--actor-lr", "1e-4"], "error: --scene cannot change on --resume"),
+        (["--clip-eps=0.3"], "error: --clip-eps cannot change on --resume"),
+        (["--learning-rate", "1e-3"], "--learning-rate does not apply to algorithm 'improved_sac'"),
+    ]:
+        assert run_train_py(["--resume", run, *argv, "--no-progress"], monkeypatch) == 2
+        errors.append(capsys.readouterr().err.strip())
+        assert len(errors[-1].splitlines()) == 1 and message in errors[-1], errors[-1]
+    assert "(a resume may change --total-episodes, --total-env-steps, --actor-lr" in errors[0]
     assert (run / "config.json").read_bytes() == before
 
 
