@@ -187,11 +187,8 @@ def export_main(argv, monkeypatch):
     return module.main()
 
 
-def test_export_command_writes_checks_and_refuses_bad_input(exported, tmp_path, monkeypatch,
-                                                             capsys):  # fmt: skip
-    algo, policy, _ = exported
-    if algo != "improved_sac":
-        pytest.skip("the command line once is enough")
+def test_export_command_writes_checks_and_refuses_bad_input(tmp_path, monkeypatch, capsys):
+    policy = load_policy(random_run(tmp_path / "run", "improved_sac", "relu"))
     out = tmp_path / "pi.onnx"
     argv = [policy.run_dir, "--format", "onnx", "--out", out, "--check", "500"]
     assert export_main(argv, monkeypatch) == 0
