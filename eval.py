@@ -3,6 +3,7 @@
 python eval.py runs/improved_sac_dynamic_s0                     # final policy, its own scene
 python eval.py runs/improved_sac_dynamic_s0 --scene dense       # robustness on another scene
 python eval.py runs/improved_sac_dynamic_s0 --checkpoint 40 --stochastic --render 3
+python eval.py runs/improved_sac_dynamic_s0 --set lidar_dropout=0.1 action_latency=2   # sim2real
 
 Writes eval_<scene>[_<checkpoint>][_stochastic].json and .md into the run directory (or --out)
 and prints the Markdown table.
@@ -48,6 +49,12 @@ class EvalArgs:
     """Evaluate the policy of this checkpoint (an iteration) instead of the final one."""
     stochastic: bool = False
     """Sample actions from the policy instead of taking its deterministic action."""
+    set: tuple[str, ...] = ()
+    """Sim-to-real settings to evaluate under, as KEY=VALUE (for example lidar_dropout=0.1,
+    action_latency=2, friction_range=0.5,0.8; keys: envs.SIM2REAL_FIELDS), on top of the
+    run's own (those it trained under); no retraining."""
+    clean: bool = False
+    """Evaluate without the sim-to-real settings the run trained under (before --set)."""
     split: str = "test"
     """Layout set: test (held out, what tables report) or validation (for choosing settings);
     the same layouts for every run (adasac_jax/layouts.py)."""
@@ -82,6 +89,11 @@ def main() -> int:
         if args.scene is not None:
             envs.default_config(args.scene)
             cfg["scene"] = args.scene
+        settings = envs.parse_settings(args.set)
+        cfg["scene_overrides"] = {
+            **({} if args.clean else cfg.get("scene_overrides", {})),
+            **settings,
+        }
         scene = scene_config(cfg)
         algo = make_algorithm(cfg["algo"], cfg, envs.AutoReset(envs.NavEnv(scene)))
         params = load_policy_params(run, cfg, algo, args.checkpoint)
@@ -103,17 +115,24 @@ def main() -> int:
         scene=cfg["scene"],
         checkpoint=args.checkpoint, deterministic=not args.stochastic, split=args.split,
         control_dt=scene.control_dt,
+        sim2real=scene.sim2real_settings,
         episodes={k: v.round(5).tolist() for k, v in episodes.items()},
     )  # fmt: skip
     out.mkdir(parents=True, exist_ok=True)
     stem = f"eval_{cfg['scene']}" + ("_validation" if args.split == "validation" else "")
     stem += f"_ckpt{args.checkpoint}" if args.checkpoint is not None else ""
     stem += "_stochastic" if args.stochastic else ""
+    stem += "_clean" if args.clean else ""
+    stem += "".join(f"_{k}-{_text(v)}" for k, v in settings.items())
     who = "uniformly random actions" if args.random else cfg["algo"]
     stem += "_random" if args.random else ""
     title = (
         f"{who} (run of {cfg['algo']} trained on {trained_on}), tested on {cfg['scene']}: "
         f"{args.episodes} episodes, {'stochastic' if args.stochastic else 'deterministic'}"
+    )
+    on = scene.sim2real_settings
+    title += ", sim-to-real settings: " + (
+        ", ".join(f"{k}={_text(v)}" for k, v in on.items()) if on else "none"
     )
     table = f"## {title}\n\n{markdown_table(result['eval'], scene.control_dt)}\n"  # fmt: skip
     _write(out / f"{stem}.json", json.dumps(result, indent=2))
@@ -138,6 +157,11 @@ def check_writable(out: pathlib.Path) -> None:
         raise ValueError(f"cannot write results to {out}: {existing} is not a directory")
     if not os.access(existing, os.W_OK):
         raise ValueError(f"cannot write results to {out}: {existing} is not writable")
+
+
+def _text(value) -> str:
+    """A setting's value as --set writes it (a range as LOW,HIGH)."""
+    return ",".join(map(str, value)) if isinstance(value, tuple | list) else str(value)
 
 
 def _write(path: pathlib.Path, text: str) -> None:

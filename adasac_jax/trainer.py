@@ -174,6 +174,13 @@ class TrainArgs:
     reward_weights: tuple[float, float, float] | None = None
     """Fixed reward weights (w1, w2, w3) of the distance, obstacle and smoothness terms
     (envs.RewardConfig; default the scene's 0.5, 0.3, 0.2). Only with fixed weighting."""
+    sim2real: bool = False
+    """Train under the sim-to-real mix envs.SIM2REAL (lidar noise, dropout and angular
+    offset, one step of action latency, wheel-command noise, wheel friction and chassis mass
+    drawn per episode; docs/sim2real.md). --scene-set changes single settings on top."""
+    scene_set: tuple[str, ...] = ()
+    """Sim-to-real settings as KEY=VALUE, for example lidar_dropout=0.1 or
+    friction_range=0.7,1.3 (the keys of envs.SIM2REAL_FIELDS; docs/sim2real.md)."""
     devices: int | None = None
     """Devices to split the envs, the replay buffer and each batch over (data parallelism;
     num_envs and batch_size must divide by it). Default: every device JAX sees."""
@@ -247,6 +254,10 @@ def resolve(args: TrainArgs) -> dict:
         normalize_obs=args.normalize_obs,
         obstacle_contacts=args.obstacle_contacts,
         reward_weights=None if args.reward_weights is None else tuple(args.reward_weights),
+        scene_overrides={
+            **(envs.SIM2REAL if args.sim2real else {}),
+            **envs.parse_settings(args.scene_set),
+        },
         eval_episodes=args.eval_episodes,
         eval_every=args.eval_every,
         validation_episodes=args.validation_episodes,
@@ -335,7 +346,8 @@ def scene_config(cfg: dict, scene_name: str | None = None) -> envs.SceneConfig:
         if len(weights) != 3:
             raise ValueError(f"reward_weights must be three numbers w1 w2 w3, got {weights!r}")
         reward = dataclasses.replace(reward, w1=weights[0], w2=weights[1], w3=weights[2])
-    return scene.replace(reward=reward, **{key: cfg[key] for key in SCENE_FIELDS}).validate()
+    scene = scene.replace(reward=reward, **{key: cfg[key] for key in SCENE_FIELDS})
+    return envs.with_settings(scene, cfg.get("scene_overrides") or {}).validate()
 
 
 def read_config(run_dir: str | pathlib.Path) -> dict:
@@ -391,7 +403,7 @@ RUN_SETTINGS = dict(seed=0, normalize_obs=True, obstacle_contacts=False, eval_ep
                     robustness_scenes=(), stochastic_eval=False, checkpoint_every=1,
                     checkpoint_buffer=True, keep_checkpoints=1, devices=1,
                     discrete_linear=(0.0,), discrete_angular=(0.0,),
-                    reward_weights=None)  # fmt: skip
+                    reward_weights=None, scene_overrides={})  # fmt: skip
 """Every saved setting beside the preset's, with an example of its type (None: any)."""
 
 
@@ -428,6 +440,7 @@ def migrate_config(cfg: dict) -> dict:
     if cfg["reward_weights"] is not None:
         cfg["reward_weights"] = tuple(cfg["reward_weights"])
     cfg.setdefault("eval_every", 0)
+    cfg.setdefault("scene_overrides", {})
     cfg.setdefault("keep_checkpoints", 3)
     cfg.setdefault("validation_episodes", 100)
     cfg.setdefault("validation_last", 3)
@@ -821,6 +834,9 @@ def _train_group(runs, progress: bool, stop, tensorboard: bool = False) -> list:
         print(f"compiling {cfg0['algo']} ({cfg0['preset']} preset, {seeds_text}) for {backend}: "
               f"about {hint} the first time, seconds once in the compile cache",
               file=sys.stderr, flush=True)  # fmt: skip
+        if scene.sim2real_settings:
+            on = ", ".join(f"{k}={v}" for k, v in scene.sim2real_settings.items())
+            print(f"sim-to-real settings: {on}", file=sys.stderr, flush=True)
     algo, init, prefill, iterate = seed_program(cfg0, n)
     dirs = [run_dir for run_dir, _, _ in runs]
     cfgs = [cfg for _, cfg, _ in runs]

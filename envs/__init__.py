@@ -7,7 +7,15 @@ from adasac_jax import runtime
 runtime.avoid_cpu_hang()  # before JAX's CPU backend starts: batched MJX loops hang without it
 runtime.import_mjx_quietly()  # without its "Failed to import warp" lines
 
-from envs.config import RewardConfig, RobotConfig, SceneConfig  # noqa: E402
+from envs.config import (  # noqa: E402
+    SIM2REAL,
+    SIM2REAL_FIELDS,
+    RewardConfig,
+    RobotConfig,
+    SceneConfig,
+    parse_settings,
+    with_settings,
+)
 from envs.nav_env import NavEnv, State  # noqa: E402
 from envs.wrappers import AutoReset, batch_step  # noqa: E402
 
@@ -38,6 +46,8 @@ def make(name: str = "dynamic", config: SceneConfig | None = None, **overrides) 
 
 
 __all__ = [
+    "SIM2REAL",
+    "SIM2REAL_FIELDS",
     "AutoReset",
     "NavEnv",
     "RewardConfig",
@@ -47,5 +57,7 @@ __all__ = [
     "batch_step",
     "default_config",
     "make",
+    "parse_settings",
     "scene_names",
+    "with_settings",
 ]

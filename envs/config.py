@@ -131,6 +131,28 @@ class SceneConfig:
     """Angular commands of the discrete action set; 3 x 5 = 15 actions by default."""
     layout_candidates: int = 16
     """Rejection-sampling candidates per placed object (the first feasible one is kept)."""
+    # Sim-to-real settings (docs/sim2real.md): each off by default; on, it changes what the
+    # policy observes or how its commands act, never the reward or the collision checks.
+    lidar_dropout: float = 0.0
+    """Probability that a beam returns nothing on a control step (it reads the max range);
+    drawn per beam and step. The reward's clearance and density read the beams before they
+    drop."""
+    lidar_angle_offset: float = 0.0
+    """Largest angular offset of the scan in radians (a sensor mounted turned): each episode
+    draws one offset uniformly from [-x, x] and casts every beam that far from its nominal
+    angle, while the policy reads the beams in their nominal order."""
+    action_latency: int = 0
+    """Control steps between the policy's action and the wheels receiving it (the first k
+    steps of an episode command a stop)."""
+    wheel_noise_std: float = 0.0
+    """Standard deviation of Gaussian noise on each wheel's speed command, as a fraction of
+    the top wheel speed (max_linear_speed / wheel_radius); drawn per wheel and step."""
+    friction_range: tuple[float, float] = (1.0, 1.0)
+    """Each episode scales the sliding friction of the wheels and caster (whose contacts with
+    the floor take their friction) by a factor drawn uniformly from this range."""
+    mass_range: tuple[float, float] = (1.0, 1.0)
+    """Each episode scales the chassis body's mass and inertia by a factor drawn uniformly from
+    this range."""
     robot: RobotConfig = dataclasses.field(default_factory=RobotConfig)
     reward: RewardConfig = dataclasses.field(default_factory=RewardConfig)
 
@@ -141,6 +163,21 @@ class SceneConfig:
     @property
     def num_obstacles(self) -> int:
         return self.num_pillars + self.num_movers
+
+    @property
+    def randomizes_physics(self) -> bool:
+        """Whether episodes draw their own wheel friction or chassis mass."""
+        return self.friction_range != (1.0, 1.0) or self.mass_range != (1.0, 1.0)
+
+    @property
+    def sim2real_settings(self) -> dict:
+        """The sim-to-real settings that differ from their off value, by name."""
+        off = SceneConfig()
+        return {
+            key: getattr(self, key)
+            for key in SIM2REAL_FIELDS
+            if getattr(self, key) != getattr(off, key)
+        }
 
     def replace(self, **changes) -> SceneConfig:
         return dataclasses.replace(self, **changes)
@@ -189,7 +226,27 @@ class SceneConfig:
             )
         self._validate_obstacle_fit()
         self._validate_reward()
+        self._validate_sim2real()
         return self
+
+    def _validate_sim2real(self) -> None:
+        if not 0 <= self.lidar_dropout < 1:
+            raise ValueError(f"lidar_dropout must be in [0, 1), got {self.lidar_dropout!r}")
+        if not 0 <= self.lidar_angle_offset <= math.pi:
+            raise ValueError(
+                f"lidar_angle_offset must be in [0, pi] radians, got {self.lidar_angle_offset!r}"
+            )
+        if not isinstance(self.action_latency, int) or not 0 <= self.action_latency <= 10:
+            raise ValueError(
+                f"action_latency must be a whole number of steps in [0, 10], got "
+                f"{self.action_latency!r}"
+            )
+        if not self.wheel_noise_std >= 0:
+            raise ValueError(f"wheel_noise_std must be non-negative, got {self.wheel_noise_std!r}")
+        for key in ("friction_range", "mass_range"):
+            value = getattr(self, key)
+            if len(value) != 2 or not 0 < value[0] <= value[1] or not math.isfinite(value[1]):
+                raise ValueError(f"{key} must be (low, high) with 0 < low <= high, got {value!r}")
 
     def _validate_obstacle_fit(self) -> None:
         passage = 2 * self.robot.collision_radius + 0.1
@@ -233,3 +290,69 @@ class SceneConfig:
         for key in ("d_safe", "density_radius", "proximity_radius"):
             if not getattr(r, key) > 0:
                 raise ValueError(f"reward.{key} must be positive, got {getattr(r, key)!r}")
+
+
+SIM2REAL_FIELDS = (
+    "lidar_noise_std", "lidar_dropout", "lidar_angle_offset", "action_latency",
+    "wheel_noise_std", "friction_range", "mass_range",
+)  # fmt: skip
+"""The SceneConfig fields that model the gap to a real robot; eval.py --set takes these."""
+
+SIM2REAL = dict(
+    lidar_noise_std=0.02,
+    lidar_dropout=0.05,
+    lidar_angle_offset=0.05,
+    action_latency=1,
+    wheel_noise_std=0.05,
+    friction_range=(0.6, 1.2),
+    mass_range=(0.8, 1.3),
+)
+"""The mix `train.py --sim2real` trains under (docs/sim2real.md says why each value)."""
+
+
+def parse_settings(pairs) -> dict:
+    """{field: value} from KEY=VALUE strings of sim-to-real settings (a range as LOW,HIGH);
+    a ValueError names the first pair that is not one. The values are checked against the
+    field's type here and against its bounds by SceneConfig.validate."""
+    settings = {}
+    for pair in pairs:
+        key, sep, text = pair.partition("=")
+        key = key.strip().replace("-", "_")
+        if not sep or key not in SIM2REAL_FIELDS:
+            keys = ", ".join(SIM2REAL_FIELDS)
+            raise ValueError(f"unknown setting {pair!r}: use KEY=VALUE, KEY one of {keys}")
+        settings[key] = _setting_value(key, text)
+    return settings
+
+
+def _setting_value(key: str, text: str):
+    example = getattr(SceneConfig(), key)
+    try:
+        if isinstance(example, tuple):
+            value = tuple(float(v) for v in text.strip("()[] ").split(","))
+            if len(value) != 2:
+                raise ValueError
+            return value
+        if isinstance(example, int):
+            number = float(text)
+            if number != int(number):
+                raise ValueError
+            return int(number)
+        value = float(text)
+        if not math.isfinite(value):
+            raise ValueError
+        return value
+    except ValueError:
+        kind = "LOW,HIGH" if isinstance(example, tuple) else type(example).__name__
+        raise ValueError(f"{key} must be {kind}, got {text!r}") from None
+
+
+def with_settings(cfg: SceneConfig, settings: dict) -> SceneConfig:
+    """`cfg` with the sim-to-real `settings` (as parse_settings or a config.json gives them)."""
+    if not settings:
+        return cfg
+    unknown = set(settings) - set(SIM2REAL_FIELDS)
+    if unknown:
+        raise ValueError(f"unknown sim-to-real setting {sorted(unknown)[0]!r}")
+    fixed = {k: tuple(v) if isinstance(v, list | tuple) else v for k, v in settings.items()}
+    return cfg.replace(**fixed)

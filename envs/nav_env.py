@@ -100,6 +100,9 @@ class NavEnv(brax_base.Env):
         )
         radii = [cfg.pillar_radius] * cfg.num_pillars + [cfg.mover_radius] * cfg.num_movers
         self._obstacle_radius = jnp.asarray(radii, dtype=jnp.float32).reshape(cfg.num_obstacles)
+        self._floor_contact_geoms = np.array(
+            [self.mj_model.geom(n).id for n in ("wheel_left", "wheel_right", "caster")], np.int32
+        )
         lin, ang = np.meshgrid(cfg.discrete_linear, cfg.discrete_angular, indexing="ij")
         self.discrete_actions = jnp.asarray(np.stack([lin.ravel(), ang.ravel()], -1), jnp.float32)
         """(num_discrete_actions, 2) continuous actions that the discrete indices stand for."""
@@ -130,6 +133,10 @@ class NavEnv(brax_base.Env):
     def reset_to(self, rng: jax.Array, layout: Layout) -> State:
         """Starts an episode in the given layout (for tests, evaluation and rendering)."""
         rng, k_noise = jax.random.split(rng)
+        episode = {}  # what this episode's sim-to-real settings drew (none when they are off)
+        if self.cfg.lidar_angle_offset > 0 or self.cfg.randomizes_physics:
+            rng, k_episode = jax.random.split(rng)
+            episode = self._draw_episode(k_episode)
         half_yaw = layout.start_yaw / 2
         quat = jnp.stack([jnp.cos(half_yaw), 0.0, 0.0, jnp.sin(half_yaw)])
         qpos = jnp.asarray(self.mj_model.qpos0, jnp.float32)
@@ -143,7 +150,10 @@ class NavEnv(brax_base.Env):
         data = mjx.kinematics(self.mjx_model, data)
 
         zero_action = jnp.zeros(2)
-        obs, sensed = self._observe(data, layout.obstacle_xy, layout.goal_xy, zero_action, k_noise)
+        obs, sensed = self._observe(
+            data, layout.obstacle_xy, layout.goal_xy, zero_action, k_noise,
+            episode.get("lidar_offset"),
+        )  # fmt: skip
         beams = self.cfg.num_lidar_beams  # no scans before the first: it stands for them
         obs = jnp.concatenate([obs, jnp.tile(obs[:beams], self.cfg.lidar_frames - 1)])
         d_goal = sensed["distance_to_goal"]
@@ -156,7 +166,10 @@ class NavEnv(brax_base.Env):
             "prev_action": zero_action,
             "goal_distance": d_goal,
             "path_length": jnp.zeros(()),
+            **episode,
         }
+        if self.cfg.action_latency:
+            info["action_queue"] = jnp.zeros((self.cfg.action_latency, 2))
         zero = jnp.zeros(())
         metrics = {key: zero for key in self.metric_names}
         metrics.update(distance_to_goal=d_goal, parked=layout.parked.astype(jnp.float32))
@@ -186,17 +199,34 @@ class NavEnv(brax_base.Env):
             cfg.arena_half_size,
             cfg.control_dt,
         )
-        data = self._with_obstacles(data.replace(ctrl=self.wheel_speeds(action)), xy)
+        rng = info["rng"]
+        latency = {}
+        commanded = action
+        if cfg.action_latency:  # the wheels get the action of k steps ago
+            queue = info["action_queue"]
+            commanded = queue[0]
+            latency["action_queue"] = jnp.concatenate([queue[1:], action[None]])
+        ctrl = self.wheel_speeds(commanded)
+        if cfg.wheel_noise_std > 0:
+            rng, k_wheel = jax.random.split(rng)
+            top = cfg.robot.max_linear_speed / cfg.robot.wheel_radius
+            ctrl = ctrl + cfg.wheel_noise_std * top * jax.random.normal(k_wheel, (2,))
+        data = self._with_obstacles(data.replace(ctrl=ctrl), xy)
+        model = self.mjx_model
+        if cfg.randomizes_physics:
+            model = self._episode_model(info["physics_scale"])
 
         def substep(_, carry):
             data, hit = carry
-            data = mjx.step(self.mjx_model, data)
+            data = mjx.step(model, data)
             return data, hit | jnp.any(self.chassis_clearance(data, xy) < 0)
 
         data, collision = jax.lax.fori_loop(0, cfg.n_substeps, substep, (data, jnp.zeros((), bool)))
 
-        rng, k_noise = jax.random.split(info["rng"])
-        obs, sensed = self._observe(data, xy, info["goal_xy"], action, k_noise)
+        rng, k_noise = jax.random.split(rng)
+        obs, sensed = self._observe(
+            data, xy, info["goal_xy"], action, k_noise, info.get("lidar_offset")
+        )
         obs = self._with_history(obs, state.obs)
         d_cur = sensed["distance_to_goal"]
         success = (d_cur < cfg.goal_radius) & ~collision
@@ -239,6 +269,7 @@ class NavEnv(brax_base.Env):
             "prev_action": action,
             "goal_distance": d_cur,
             "path_length": path_length,
+            **latency,
         }
         return state.replace(
             pipeline_state=data,
@@ -282,16 +313,18 @@ class NavEnv(brax_base.Env):
         geoms = self.obstacle_ids.obstacle_geoms
         return d.replace(geom_xpos=d.geom_xpos.at[geoms, :2].set(obstacle_xy))
 
-    def lidar(self, data: mjx.Data, obstacle_xy: jax.Array) -> jax.Array:
+    def lidar(self, data: mjx.Data, obstacle_xy: jax.Array, offset=None) -> jax.Array:
         """Noise-free ranges of all beams, in metres, from the robot in `data` among the
-        obstacles at `obstacle_xy`."""
+        obstacles at `obstacle_xy`; with `offset` (radians), every beam cast that far from its
+        nominal angle."""
         site = self.ids.lidar_site
+        angles = self._beam_angles if offset is None else self._beam_angles + offset
         return cast_lidar(
             self._obstacle_mjx,
             self.obstacle_data(obstacle_xy),
             data.site_xpos[site],
             data.site_xmat[site],
-            self._beam_angles,
+            angles,
             self.cfg.lidar_range,
         )
 
@@ -320,6 +353,40 @@ class NavEnv(brax_base.Env):
         mujoco.mj_kinematics(m, d)
         return d
 
+    def _draw_episode(self, key: jax.Array) -> dict[str, jax.Array]:
+        """An episode's draws of the sim-to-real settings: the scan's angular offset and the
+        (friction, mass) scale factors, each only when its setting is on."""
+        cfg = self.cfg
+        k_offset, k_friction, k_mass = jax.random.split(key, 3)
+        drawn = {}
+        if cfg.lidar_angle_offset > 0:
+            x = cfg.lidar_angle_offset
+            drawn["lidar_offset"] = jax.random.uniform(k_offset, (), minval=-x, maxval=x)
+        if cfg.randomizes_physics:
+            friction = jax.random.uniform(k_friction, (), minval=cfg.friction_range[0],
+                                          maxval=cfg.friction_range[1])  # fmt: skip
+            mass = jax.random.uniform(k_mass, (), minval=cfg.mass_range[0],
+                                      maxval=cfg.mass_range[1])  # fmt: skip
+            drawn["physics_scale"] = jnp.stack([friction, mass])
+        return drawn
+
+    def _episode_model(self, scale: jax.Array) -> mjx.Model:
+        """The physics model with the wheels' and caster's sliding friction times `scale[0]`
+        and the chassis body's mass and inertia times `scale[1]` (batched under vmap, one
+        model per env, as MuJoCo Playground's domain randomisation does)."""
+        m, body = self.mjx_model, self.ids.chassis_body
+        friction = jnp.asarray(m.geom_friction)
+        friction = friction.at[self._floor_contact_geoms, 0].multiply(scale[0])
+        mass = jnp.asarray(m.body_mass)
+        extra = (scale[1] - 1) * mass[body]
+        subtree = jnp.asarray(m.body_subtreemass).at[body].add(extra).at[0].add(extra)
+        return m.replace(
+            geom_friction=friction,
+            body_mass=mass.at[body].multiply(scale[1]),
+            body_inertia=jnp.asarray(m.body_inertia).at[body].multiply(scale[1]),
+            body_subtreemass=subtree,
+        )
+
     def _with_obstacles(self, data: mjx.Data, obstacle_xy: jax.Array) -> mjx.Data:
         """`data` with its obstacle bodies at `obstacle_xy`, where the physics model has them
         (obstacle contacts on)."""
@@ -340,14 +407,20 @@ class NavEnv(brax_base.Env):
         return jnp.concatenate([obs, prev_obs[:beams], older])
 
     def _observe(
-        self, data, obstacle_xy, goal_xy, action, key
+        self, data, obstacle_xy, goal_xy, action, key, lidar_offset=None
     ) -> tuple[jax.Array, dict[str, jax.Array]]:
         cfg = self.cfg
-        ranges = self.lidar(data, obstacle_xy)
+        ranges = self.lidar(data, obstacle_xy, lidar_offset)
         noisy = ranges
+        if cfg.lidar_dropout > 0:
+            key, k_drop = jax.random.split(key)
         if cfg.lidar_noise_std > 0:
             noise = cfg.lidar_noise_std * jax.random.normal(key, ranges.shape)
             noisy = jnp.clip(ranges + noise, 0.0, cfg.lidar_range)
+        seen = noisy  # what the policy reads; the reward's clearance reads `noisy`
+        if cfg.lidar_dropout > 0:
+            dropped = jax.random.bernoulli(k_drop, cfg.lidar_dropout, ranges.shape)
+            seen = jnp.where(dropped, cfg.lidar_range, noisy)
         xy, yaw = self.robot_pose(data)
         delta = goal_xy - xy
         d_goal = jnp.linalg.norm(delta)
@@ -358,7 +431,7 @@ class NavEnv(brax_base.Env):
         yaw_rate = data.qvel[root + 5]
         obs = jnp.concatenate(
             [
-                noisy / cfg.lidar_range,
+                seen / cfg.lidar_range,
                 jnp.stack(
                     [
                         d_goal / cfg.lidar_range,  # a constant: no arena size

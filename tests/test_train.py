@@ -20,6 +20,7 @@ import time
 import numpy as np
 import pytest
 
+import envs
 from adasac_jax.trainer import (
     TrainArgs,
     TrainingDiverged,
@@ -110,6 +111,22 @@ def test_old_runs_keep_their_scene(tmp_path):
     assert restored.obstacle_contacts and restored.lidar_frames == 1
     stacked = resolve(TrainArgs(algo="sac", lidar_frames=2, **TINY))
     assert scene_config(stacked).lidar_frames == 2
+    assert read_config(tmp_path)["scene_overrides"] == {}  # no sim-to-real settings
+
+
+def test_sim2real_flags_set_the_scene_and_travel_through_config_json(tmp_path):
+    from adasac_jax.trainer import read_config, resolve, scene_config
+
+    cfg = resolve(TrainArgs(algo="ppo", sim2real=True, scene_set=("lidar_dropout=0.2",), **TINY))
+    assert cfg["scene_overrides"] == {**envs.SIM2REAL, "lidar_dropout": 0.2}
+    (tmp_path / "config.json").write_text(json_text(cfg))
+    scene = scene_config(read_config(tmp_path))  # lists in JSON, tuples again here
+    assert scene.sim2real_settings == cfg["scene_overrides"] and scene.friction_range == (0.6, 1.2)
+    assert scene_config(cfg, "dense").lidar_dropout == 0.2  # robustness scenes keep them
+    with pytest.raises(ValueError, match="unknown setting 'dropout=0.2'"):
+        resolve(TrainArgs(algo="sac", scene_set=("dropout=0.2",), **TINY))
+    with pytest.raises(ValueError, match="action_latency must be a whole number"):
+        resolve(TrainArgs(algo="sac", scene_set=("action_latency=-1",), **TINY))
 
 
 @pytest.mark.parametrize(
@@ -277,6 +294,7 @@ def test_resume_refuses_a_setting_it_cannot_change_and_leaves_the_run(out, monke
         (["--scene", "dense", "--actor-lr", "1e-4"], "error: --scene cannot change on --resume"),
         (["--clip-eps=0.3"], "error: --clip-eps cannot change on --resume"),
         (["--learning-rate", "1e-3"], "--learning-rate does not apply to algorithm 'improved_sac'"),
+        (["--sim2real"], "error: --sim2real cannot change on --resume"),
     ]:
         assert run_train_py(["--resume", run, *argv, "--no-progress"], monkeypatch) == 2
         errors.append(capsys.readouterr().err.strip())

@@ -111,6 +111,15 @@ def test_eval_writes_results_and_rejects_bad_input(experiment, monkeypatch, tmp_
     rates = sum(ev[f"{k}_rate"]["value"] for k in ("success", "collision", "timeout"))
     assert rates == pytest.approx(1.0)
     assert "| success rate |" in (tmp_path / "eval_empty.md").read_text()
+    assert result["sim2real"] == {} and "sim-to-real settings: none" in capsys.readouterr().out
+
+    argv = [run, "--episodes", "8", "--set", "lidar_dropout=0.5", "action_latency=1"]
+    assert run_script("eval", [*argv, "--out", tmp_path], monkeypatch) == 0  # no retraining
+    perturbed = json.loads(
+        (tmp_path / "eval_empty_lidar_dropout-0.5_action_latency-1.json").read_text()
+    )
+    assert perturbed["sim2real"] == {"lidar_dropout": 0.5, "action_latency": 1}
+    assert "sim-to-real settings: lidar_dropout=0.5, action_latency=1" in capsys.readouterr().out
 
     step = max(int(p.name) for p in (run / "checkpoints").iterdir() if p.name.isdigit())
     argv = [run, "--episodes", "8", "--checkpoint", step, "--stochastic", "--out", tmp_path]
@@ -133,6 +142,8 @@ def test_eval_writes_results_and_rejects_bad_input(experiment, monkeypatch, tmp_
         ([run, "--episodes", "0"], "episodes must be positive, got 0"),
         ([mixed], "holds a ppo policy but the run's config says improved_sac"),
         ([run, "--split", "train"], "unknown layout set 'train'"),
+        ([run, "--set", "bogus=1"], "unknown setting 'bogus=1'"),
+        ([run, "--set", "lidar_dropout=2"], "lidar_dropout must be in [0, 1), got 2.0"),
     ]
     for argv, message in cases:
         assert run_script("eval", [*argv, "--out", tmp_path / "bad"], monkeypatch) == 2
