@@ -62,6 +62,8 @@ class EvalArgs:
     """Evaluate uniformly random actions on the same test layouts instead (a baseline)."""
     render: int = 0
     """Also write videos of this many episodes (needs MUJOCO_GL=egl or osmesa)."""
+    plot: int = 0
+    """Also draw this many episodes top down as PNGs (path, movers' tracks; no OpenGL)."""
     video_format: str = "gif"
     """gif, or mp4 (needs the imageio-ffmpeg package)."""
     out: str | None = None
@@ -74,8 +76,9 @@ def main() -> int:
     try:
         if args.episodes < 1:
             raise ValueError(f"episodes must be positive, got {args.episodes}")
-        if args.render < 0:
-            raise ValueError(f"render must be non-negative, got {args.render}")
+        if args.render < 0 or args.plot < 0:
+            what = "render" if args.render < 0 else "plot"
+            raise ValueError(f"{what} must be non-negative, got {getattr(args, what)}")
         if args.video_format not in ("gif", "mp4"):
             raise ValueError(f"unknown video format {args.video_format!r}; use gif or mp4")
         layouts.check_split(args.split)
@@ -145,6 +148,9 @@ def main() -> int:
             print(f"error: rendering failed: {err}", file=sys.stderr)
             return 2
         print("videos: " + ", ".join(map(str, paths)))
+    if args.plot:
+        paths = _plot(algo, params, scene, args, out / f"{stem}_plots", title=who)
+        print("plots: " + ", ".join(map(str, paths)))
     return 0
 
 
@@ -182,6 +188,18 @@ def _render(algo, params, scene, args, folder: pathlib.Path) -> list[pathlib.Pat
         frames = render.render_episode(env, algo.policy, params, key)
         path = folder / f"episode_{i}.{args.video_format}"
         paths.append(render.write_video(frames, path, fps=1.0 / scene.control_dt))
+    return paths
+
+
+def _plot(algo, params, scene, args, folder: pathlib.Path, title: str) -> list[pathlib.Path]:
+    from envs import render
+
+    env = envs.NavEnv(scene)
+    folder.mkdir(parents=True, exist_ok=True)
+    paths = []
+    for i, key in enumerate(layouts.episode_keys(args.split, args.plot)):
+        states = render.episode_states(env, algo.policy, params, key)
+        paths.append(render.plot_episode(env, states, folder / f"episode_{i}.png", title))
     return paths
 
 

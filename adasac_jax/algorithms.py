@@ -95,10 +95,10 @@ def make_algorithm(algo: str, values: dict, env, shards: Shards = ONE_DEVICE) ->
 #         follow Brax's and MuJoCo Playground's defaults for tasks of this size.
 # smoke : seconds on a CPU (tiny networks, 8 envs): for tests and for trying the pipeline.
 # Every network uses ReLU except in PPO's cpu and gpu presets and the SAC family's cpu preset,
-# which use swish (0.7): on the cpu preset it lifted PPO's success by 4 to 5 points over 3
+# which use swish: on the cpu preset it lifted PPO's success by 4 to 5 points over 3
 # seeds (docs/baselines.md) and improved SAC's by 1.4 to 4.4 over 4 (docs/lab/benchmarks.md).
 # Every observation holds the paper's one lidar scan except in the SAC family's gpu preset,
-# which appends the scan before (0.12, `lidar_frames`, a scene field).
+# which appends the scan before (`lidar_frames`, a scene field).
 _SHARED = {
     "smoke": dict(
         hidden=(32, 32), activation="relu", lidar_frames=1, total_env_steps=960,
@@ -139,8 +139,8 @@ _SAC = {
         num_envs=32,
         batch_size=256,
         # 1M, not the 200k the budget fills: a run extended past 200k env steps keeps its
-        # first transitions (0.6; over four seeds 92% mean success from 404k to 844k env
-        # steps against 87% with 200k, docs/lab/benchmarks.md).
+        # first transitions (over four seeds 92% mean success from 404k to 844k env steps
+        # against 87% with 200k, docs/lab/benchmarks.md).
         buffer_size=1_000_000,
         grad_updates_per_step=2,
         steps_per_iteration=25,
@@ -175,7 +175,7 @@ _SAC = {
     "gpu": dict(
         num_envs=2048,
         batch_size=2048,
-        # 5M, the preset's whole budget, not 2M (0.11): on seeds 1 and 2 improved SAC's success
+        # 5M, the preset's whole budget, not 2M: on seeds 1 and 2 improved SAC's success
         # fell back from its 90% crossing once the 2M began to be overwritten, and held with 5M
         # (mean over 2.6M to 5.2M env steps 92.6% / 95.2% against 86.8% / 91.4%,
         # docs/lab/benchmarks.md). The training state is 2.1 GiB with two scans (1.2 with one); a
@@ -193,7 +193,7 @@ _SAC = {
         learn_alpha=True,
         lr_mode="paper",
         lr_window=40,  # one iteration's updates: steps_per_iteration x grad_updates_per_step
-        # Two scans (0.12): over six seeds improved SAC first reached 90% at 2.18M env steps
+        # Two scans: over six seeds improved SAC first reached 90% at 2.18M env steps
         # on average against 2.60M with one, 3.2 to 4.2 points higher from 1.06M to 2.09M and
         # level at 3.11M; plain SAC 2.26M against 2.86M (docs/lab/benchmarks.md). The observation
         # grows from 31 to 55 floats.
@@ -250,10 +250,11 @@ _PPO = {
         softplus_std=False,
         stats_before_update=False,
     ),
-    # Brax's PPO with the same values reaches 92% at 4.3M env steps where 0.12's peaked at 78%
-    # in 8.5M (seed 0, docs/baselines.md). Brax's softplus standard deviation (0.13) gained
-    # 9.4 and 3.9 points at 1.06M and 2.13M env steps, and its order of the statistics merge
-    # (0.14) 7.0 and 12.2 more (means over seeds 0 to 3): level with Brax's PPO at 2.13M; 90%
+    # Brax's PPO with the same values reaches 92% at 4.3M env steps where ours with exp
+    # standard deviations and the merge after the update peaked at 78% in 8.5M (seed 0,
+    # docs/baselines.md). Brax's softplus standard deviation gained 9.4 and 3.9 points at
+    # 1.06M and 2.13M env steps, and its order of the statistics merge 7.0 and 12.2 more
+    # (means over seeds 0 to 3): level with Brax's PPO at 2.13M; 90%
     # passed by 4.26M env steps on 3 of 5 seeds, a fourth at 7.45M (on the cpu preset that
     # order was worse). A learning rate of 6e-4 or 1e-3, or 8 epochs, was no better there.
     "gpu": dict(

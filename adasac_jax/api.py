@@ -77,12 +77,17 @@ def load_policy(
 
 def evaluate(
     policy: Policy, scene: str | None = None, episodes: int = 100, split: str = "test",
-    deterministic: bool | None = None,
+    deterministic: bool | None = None, settings: dict | None = None,
 ) -> dict:  # fmt: skip
     """`episodes` episodes of the layout set `split` on `scene` (default: the policy's own):
-    the summary eval.py prints (rates with Wilson intervals, return, path length)."""
+    the summary eval.py prints (rates with Wilson intervals, return, path length). `settings`
+    (sim-to-real settings, envs.SIM2REAL_FIELDS) replace those the run trained under."""
     det = policy.deterministic if deterministic is None else deterministic
+    config = policy.scene(scene)
+    if settings is not None:
+        off = {key: getattr(envs.SceneConfig(), key) for key in envs.SIM2REAL_FIELDS}
+        config = envs.with_settings(config, {**off, **settings}).validate()
     result = trainer.evaluate_policy(
-        policy._act, policy.params, policy.scene(scene), episodes, split, deterministic=det
+        policy._act, policy.params, config, episodes, split, deterministic=det
     )
     return result["eval"]

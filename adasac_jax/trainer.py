@@ -160,7 +160,7 @@ class TrainArgs:
     """Normalise observations with running statistics."""
     obstacle_contacts: bool = False
     """Simulate the chassis's contact forces with walls and obstacles (envs.SceneConfig); a
-    collision ends the episode either way. Runs made before 0.4 had them on."""
+    collision ends the episode either way."""
     lidar_frames: int | None = None
     """Lidar scans in the observation (envs.SceneConfig): 1 is the paper's single scan; from 2
     the scans of the control steps before it are appended, so the movers' motion is seen.
@@ -1244,7 +1244,7 @@ def _compiled(program_key: str):
     init, prefill, iterate = functions
     # A fresh state committed to its device, as one restored from a checkpoint is: the
     # iteration then lowers to the same program either way, so a resume in a new process
-    # loads it from the persistent compile cache (before 0.15.4 it compiled it again)
+    # loads it from the persistent compile cache instead of compiling it again
     committed = None if devices > 1 else jax.sharding.SingleDeviceSharding(jax.devices()[0])
     return (
         algo, jax.jit(init, out_shardings=committed), jax.jit(prefill, donate_argnums=0),

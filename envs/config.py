@@ -116,8 +116,7 @@ class SceneConfig:
     solver_ls_iterations: int = 4
     """Line-search iterations per solver iteration (opt.ls_iterations). Batched, every one of
     them runs (MJX's line search is a scan whose finished iterations compute and discard); 4
-    give the trajectories of 8 up to float rounding, 3 do not (docs/lab/benchmarks.md; 8 before
-    0.10)."""
+    give the trajectories of 8 up to float rounding, 3 do not (docs/lab/benchmarks.md)."""
     obstacle_contacts: bool = False
     """Simulate the chassis's contacts with walls and obstacles (their forces). A collision ends
     the episode at the end of the control step in which it begins, so these forces would act

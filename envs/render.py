@@ -68,6 +68,56 @@ def render_episode(env, policy: Callable, params, key: jax.Array, **kwargs) -> n
     return render_states(env, episode_states(env, policy, params, key), **kwargs)
 
 
+def plot_episode(env, states: Sequence[State], path: str | pathlib.Path, title: str = ""):
+    """A top-down picture of one episode of `env` (unbatched states, from its reset): the
+    walls, the pillars, each mover's track and final place, the robot's path with its
+    heading every second, start and goal. Needs matplotlib; no OpenGL."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    cfg = env.cfg
+    poses = [jax.device_get(env.robot_pose(s.pipeline_state)) for s in states]
+    xy = np.array([p[0] for p in poses])
+    yaw = np.array([p[1] for p in poses])
+    obstacles = np.array([jax.device_get(s.info["obstacle_xy"]) for s in states])
+    goal = np.asarray(states[0].info["goal_xy"])
+    h = cfg.arena_half_size
+    fig, ax = plt.subplots(figsize=(4.2, 4.2), dpi=120)
+    ax.add_patch(plt.Rectangle((-h, -h), 2 * h, 2 * h, fill=False, lw=2, color="0.3"))
+    for i in range(cfg.num_obstacles):
+        mover = i >= cfg.num_pillars
+        radius = cfg.mover_radius if mover else cfg.pillar_radius
+        colour = "tab:blue" if mover else "tab:red"
+        if mover:
+            ax.plot(obstacles[:, i, 0], obstacles[:, i, 1], color=colour, lw=1, alpha=0.4)
+        ax.add_patch(plt.Circle(obstacles[-1, i], radius, color=colour, alpha=0.8))
+    ax.add_patch(plt.Circle(goal, cfg.goal_radius, color="tab:green", alpha=0.5))
+    ax.plot(xy[:, 0], xy[:, 1], color="black", lw=1.5)
+    every = max(1, int(round(1.0 / cfg.control_dt)))
+    ax.quiver(xy[::every, 0], xy[::every, 1], np.cos(yaw[::every]), np.sin(yaw[::every]),
+              angles="xy", scale=30, width=0.005, color="black")  # fmt: skip
+    ax.add_patch(plt.Circle(xy[-1], cfg.robot.collision_radius, fill=False, color="black"))
+    ax.plot(*xy[0], "ko", ms=4)
+    end = states[-1]
+    outcome = ("reached the goal" if float(end.metrics["success"]) else
+               "collided" if float(end.metrics["collision"]) else
+               "timed out" if float(end.metrics["timeout"]) else "still driving")  # fmt: skip
+    ax.set_title(f"{title}{', ' if title else ''}{outcome} after {len(states) - 1} steps",
+                 fontsize=9)  # fmt: skip
+    ax.set_xlim(-h - 0.1, h + 0.1)
+    ax.set_ylim(-h - 0.1, h + 0.1)
+    ax.set_aspect("equal")
+    ax.set_xticks([])
+    ax.set_yticks([])
+    fig.tight_layout()
+    path = pathlib.Path(path)
+    fig.savefig(path)
+    plt.close(fig)
+    return path
+
+
 def random_policy(params, obs, key, deterministic=True):
     """Uniform random actions with the shared policy contract (for previews and baselines)."""
     return jax.random.uniform(key, (obs.shape[0], 2), minval=-1.0, maxval=1.0)
@@ -125,6 +175,7 @@ if __name__ == "__main__":
 
 __all__ = [
     "episode_states",
+    "plot_episode",
     "random_policy",
     "render_episode",
     "render_states",

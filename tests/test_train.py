@@ -105,7 +105,8 @@ def test_old_runs_keep_their_scene(tmp_path):
     assert cfg["obstacle_contacts"] is False and not scene_config(cfg).obstacle_contacts
     on = resolve(TrainArgs(algo="sac", obstacle_contacts=True, **TINY))
     assert scene_config(on).obstacle_contacts
-    old = {k: v for k, v in cfg.items() if k not in ("obstacle_contacts", "lidar_frames")}
+    newer = ("obstacle_contacts", "lidar_frames", "scene_overrides")
+    old = {k: v for k, v in cfg.items() if k not in newer}
     (tmp_path / "config.json").write_text(json.dumps(old))
     restored = scene_config(read_config(tmp_path))
     assert restored.obstacle_contacts and restored.lidar_frames == 1

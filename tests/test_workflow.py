@@ -193,6 +193,9 @@ def test_python_api_loads_acts_and_evaluates_like_the_run(experiment):
     final = json.loads((run / "final.json").read_text())
     assert summary["success_rate"] == final["eval"]["success_rate"]
     assert summary["collision_rate"] == final["eval"]["collision_rate"]
+    assert adasac_jax.evaluate(policy, episodes=8, settings={}) == summary  # none were on
+    with pytest.raises(ValueError, match=r"lidar_dropout must be in \[0, 1\), got 2.0"):
+        adasac_jax.evaluate(policy, episodes=8, settings={"lidar_dropout": 2.0})
     with pytest.raises(CheckpointError, match="no run directory at"):
         adasac_jax.load_policy(run.parent / "nowhere")
     with pytest.raises(ValueError, match="needs a key"):
