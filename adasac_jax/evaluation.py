@@ -9,7 +9,12 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-EVAL_KEYS = ("success", "collision", "timeout", "return", "length", "path_length")
+from envs.nav_env import OUTCOMES
+
+ENDING = (*OUTCOMES, "path_length")
+"""What an episode's last step records (the env's metrics there)."""
+EVAL_KEYS = (*OUTCOMES, "return", "length", "path_length")
+"""The per-episode results of an evaluation."""
 
 
 def make_evaluator(env, policy: Callable, num_episodes: int, deterministic: bool = True):
@@ -38,7 +43,7 @@ def make_evaluator(env, policy: Callable, num_episodes: int, deterministic: bool
             "active": jnp.ones(num_episodes, bool),
             "return": zeros,
             "length": zeros,
-            **{k: zeros for k in ("success", "collision", "timeout", "path_length")},
+            **{k: zeros for k in ENDING},
         }
 
         def body(carry, t):
@@ -55,7 +60,7 @@ def make_evaluator(env, policy: Callable, num_episodes: int, deterministic: bool
                 "return": acc["return"] + jnp.where(live, nxt.reward, 0.0),
                 "length": acc["length"] + live,
             }
-            for k in ("success", "collision", "timeout", "path_length"):
+            for k in ENDING:
                 out[k] = jnp.where(live & nxt.done, nxt.metrics[k], acc[k])
             return (nxt, out), None
 
@@ -91,7 +96,7 @@ def summarise(episodes: dict[str, np.ndarray]) -> dict[str, dict[str, float]]:
     ep = {k: np.asarray(v) for k, v in episodes.items()}
     n = ep["success"].size
     out = {}
-    for key in ("success", "collision", "timeout"):
+    for key in OUTCOMES:
         count = int(ep[key].sum())
         lo, hi = wilson_interval(count, n)
         out[f"{key}_rate"] = {"value": count / n, "low": lo, "high": hi}

@@ -18,6 +18,7 @@ import numpy as np
 from adasac_jax import stats
 from adasac_jax.metrics import ConvergenceRule, convergence, episode_curve, read_metrics
 from adasac_jax.tables import PAPER, REFERENCES, TABLES, label
+from envs.reward import WEIGHT_KEYS
 
 
 def hardware(*details: str) -> str:
@@ -287,8 +288,8 @@ def mean_adaptive_weights(run_dirs: list[pathlib.Path]) -> tuple[float, float, f
     sums, count = np.zeros(3), 0
     for d in run_dirs:
         for r in read_metrics(d):
-            if all(f"weight/w{i}" in r for i in (1, 2, 3)):
-                sums += [r["weight/w1"], r["weight/w2"], r["weight/w3"]]
+            if all(key in r for key in WEIGHT_KEYS):
+                sums += [r[key] for key in WEIGHT_KEYS]
                 count += 1
     if count == 0:
         raise ValueError(f"no logged adaptive weights in {', '.join(map(str, run_dirs))}")

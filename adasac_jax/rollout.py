@@ -7,9 +7,8 @@ import jax.numpy as jnp
 from flax import struct
 
 from adasac_jax.parallel import ONE_DEVICE, Shards
+from envs.reward import WEIGHT_KEYS
 from envs.wrappers import EPISODE_KEYS
-
-WEIGHT_KEYS = ("weight/w1", "weight/w2", "weight/w3")
 
 
 @struct.dataclass

@@ -37,6 +37,7 @@ from adasac_jax.algorithms import (
 from adasac_jax.checkpoint import Checkpointer, CheckpointError, WriteError, describe
 from adasac_jax.evaluation import make_evaluator, summarise
 from adasac_jax.report import hardware
+from envs.nav_env import OUTCOMES
 
 
 class TrainingDiverged(RuntimeError):
@@ -1157,7 +1158,7 @@ def source_commit() -> str | None:
     return head + ("+dirty" if dirty.strip() else "")
 
 
-VALIDATION_METRICS = ("success", "collision", "timeout", "return")
+VALIDATION_METRICS = (*OUTCOMES, "return")
 """Per-episode values whose mean each periodic validation logs as validation/<name>."""
 
 

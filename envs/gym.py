@@ -24,9 +24,7 @@ from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
 import envs
-
-OUTCOMES = ("success", "collision", "timeout")
-"""How an episode ended: the info keys of its last step."""
+from envs.nav_env import OUTCOMES
 
 
 def _spaces(env: envs.NavEnv) -> tuple[spaces.Box, spaces.Box]:

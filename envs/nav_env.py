@@ -27,6 +27,12 @@ from envs.scene import (
 
 LIDAR_GEOMGROUP = tuple(int(g == OBSTACLE_GROUP) for g in range(6))
 
+OUTCOMES = ("success", "collision", "timeout")
+"""How an episode ends (exactly one is 1 on its last step): the metrics every summary counts."""
+METRICS = (*OUTCOMES, "distance_to_goal", "path_length", "d_obs", "density", "proximity",
+           "parked", *reward_lib.TERM_KEYS, *reward_lib.WEIGHT_KEYS)  # fmt: skip
+"""The env's per-step metrics (`state.metrics`), declared once."""
+
 
 @struct.dataclass
 class State(brax_base.State):
@@ -257,8 +263,8 @@ class NavEnv(brax_base.Env):
             "d_obs": sensed["d_obs"],
             "density": density,
             "proximity": proximity,
-            **{f"reward/{k}": v for k, v in terms.items()},
-            **{f"weight/w{i + 1}": weights[i] for i in range(3)},
+            **{f"reward/{k}": terms[k] for k in reward_lib.TERMS},
+            **{key: weights[i] for i, key in enumerate(reward_lib.WEIGHT_KEYS)},
         }
         info = {
             **info,
@@ -286,12 +292,7 @@ class NavEnv(brax_base.Env):
 
     @property
     def metric_names(self) -> tuple[str, ...]:
-        terms = ("r_dis", "r_obs", "r_smo", "goal", "collision")
-        return (
-            "success", "collision", "timeout", "distance_to_goal", "path_length", "d_obs",
-            "density", "proximity", "parked",
-            *(f"reward/{t}" for t in terms), "weight/w1", "weight/w2", "weight/w3",
-        )  # fmt: skip
+        return METRICS
 
     def wheel_speeds(self, action: jax.Array) -> jax.Array:
         """Diff-drive inverse kinematics: (linear, angular) in [-1, 1]^2 to wheel rad/s."""

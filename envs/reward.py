@@ -10,6 +10,13 @@ import jax.numpy as jnp
 
 from envs.config import RewardConfig
 
+TERMS = ("r_dis", "r_obs", "r_smo", "goal", "collision")
+"""The reward's named terms, in `reward_terms`' order; logged as `reward/<term>`."""
+WEIGHTS = ("w1", "w2", "w3")
+"""The weights of r_dis, r_obs and r_smo; logged as `weight/<name>`."""
+TERM_KEYS = tuple(f"reward/{t}" for t in TERMS)
+WEIGHT_KEYS = tuple(f"weight/{w}" for w in WEIGHTS)
+
 
 def reward_terms(
     cfg: RewardConfig,

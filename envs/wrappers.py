@@ -7,9 +7,10 @@ import jax.numpy as jnp
 from brax.envs import base as brax_base
 from mujoco import mjx
 
-from envs.nav_env import State
+from envs.nav_env import OUTCOMES, State
 
-EPISODE_KEYS = ("return", "length", "success", "collision", "timeout", "path_length")
+EPISODE_KEYS = ("return", "length", *OUTCOMES, "path_length")
+"""The statistics of a finished episode, logged as `episode/<key>`."""
 STATE_FIELDS = ("time", "qpos", "qvel", "act", "history", "qacc_warmstart", "plugin_state",
                 "ctrl", "qfrc_applied", "xfrc_applied", "eq_active", "mocap_pos", "mocap_quat",
                 "userdata")  # fmt: skip
@@ -85,10 +86,7 @@ class AutoReset(brax_base.Wrapper):
         episode = {
             "return": episode_return,
             "length": episode_length.astype(jnp.float32),
-            "success": nxt.metrics["success"],
-            "collision": nxt.metrics["collision"],
-            "timeout": nxt.metrics["timeout"],
-            "path_length": nxt.metrics["path_length"],
+            **{k: nxt.metrics[k] for k in (*OUTCOMES, "path_length")},
         }
         metrics = {
             **nxt.metrics,

@@ -45,7 +45,6 @@ def test_render_episode_to_gif(tmp_path):
 def test_plot_episode_draws_the_path_and_goal_without_opengl(tmp_path):
     import imageio.v3 as iio
     import jax
-    import numpy as np
 
     import envs
     from envs import render

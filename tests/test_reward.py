@@ -76,3 +76,23 @@ def test_adaptive_weights_sum_to_one_and_vmap():
     # w2 rises with density, w1 with proximity
     assert np.corrcoef(np.asarray(density), np.asarray(w[:, 1]))[0, 1] > 0.99
     assert np.corrcoef(np.asarray(proximity), np.asarray(w[:, 0]))[0, 1] > 0.99
+
+
+def test_names_come_from_one_declaration():
+    """The reward's terms, the weights and the episode statistics that the env, the
+    auto-reset wrapper, the rollout and the evaluator log are the declared ones."""
+    import envs
+    from adasac_jax import rollout
+    from adasac_jax.evaluation import EVAL_KEYS
+    from envs.nav_env import METRICS, OUTCOMES
+    from envs.wrappers import EPISODE_KEYS
+
+    assert tuple(terms(FIXED, d_obs=1.2)) == R.TERMS
+    env = envs.AutoReset(envs.make("empty"))
+    state = jax.eval_shape(env.reset, jax.random.PRNGKey(0))
+    stepped = jax.eval_shape(env.step, state, jnp.zeros(2))
+    episode = {f"episode/{k}" for k in EPISODE_KEYS}
+    assert set(stepped.metrics) == set(METRICS) | episode == set(state.metrics)
+    assert set(EVAL_KEYS) == set(EPISODE_KEYS) and set(OUTCOMES) < set(EPISODE_KEYS)
+    stats = jax.eval_shape(rollout.step_statistics, stepped)
+    assert {k for k in stats if k.startswith("weight/")} == set(R.WEIGHT_KEYS)
