@@ -63,7 +63,7 @@ class EvalArgs:
     render: int = 0
     """Also write videos of this many episodes (needs MUJOCO_GL=egl or osmesa)."""
     plot: int = 0
-    """Also draw this many episodes top down as PNGs (path, movers' tracks; no OpenGL)."""
+    """Also draw this many episodes top down in one PNG (path, movers' tracks; no OpenGL)."""
     video_format: str = "gif"
     """gif, or mp4 (needs the imageio-ffmpeg package)."""
     out: str | None = None
@@ -149,8 +149,8 @@ def main() -> int:
             return 2
         print("videos: " + ", ".join(map(str, paths)))
     if args.plot:
-        paths = _plot(algo, params, scene, args, out / f"{stem}_plots", title=who)
-        print("plots: " + ", ".join(map(str, paths)))
+        name = f"{who}, the first {args.plot} {args.split} episodes of {cfg['scene']}"
+        print(f"plot: {_plot(algo, params, scene, args, out / f'{stem}_episodes.png', name)}")
     return 0
 
 
@@ -191,16 +191,13 @@ def _render(algo, params, scene, args, folder: pathlib.Path) -> list[pathlib.Pat
     return paths
 
 
-def _plot(algo, params, scene, args, folder: pathlib.Path, title: str) -> list[pathlib.Path]:
+def _plot(algo, params, scene, args, path: pathlib.Path, title: str) -> pathlib.Path:
     from envs import render
 
     env = envs.NavEnv(scene)
-    folder.mkdir(parents=True, exist_ok=True)
-    paths = []
-    for i, key in enumerate(layouts.episode_keys(args.split, args.plot)):
-        states = render.episode_states(env, algo.policy, params, key)
-        paths.append(render.plot_episode(env, states, folder / f"episode_{i}.png", title))
-    return paths
+    keys = layouts.episode_keys(args.split, args.plot)  # the first episodes of the set
+    episodes = [render.episode_states(env, algo.policy, params, key) for key in keys]
+    return render.plot_episodes(env, episodes, path, title)
 
 
 if __name__ == "__main__":

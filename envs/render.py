@@ -68,13 +68,35 @@ def render_episode(env, policy: Callable, params, key: jax.Array, **kwargs) -> n
     return render_states(env, episode_states(env, policy, params, key), **kwargs)
 
 
-def plot_episode(env, states: Sequence[State], path: str | pathlib.Path, title: str = ""):
-    """A top-down picture of one episode of `env` (unbatched states, from its reset): the
-    walls, the pillars, each mover's track and final place, the robot's path with its
-    heading every second, start and goal. Needs matplotlib; no OpenGL."""
+def plot_episodes(env, episodes: Sequence[Sequence[State]], path: str | pathlib.Path,
+                  title: str = "", columns: int = 4) -> pathlib.Path:  # fmt: skip
+    """Top-down pictures of episodes of `env` (each a list of unbatched states from its
+    reset), side by side in one PNG: the walls, the pillars, each mover's track and final
+    place, the robot's path with its heading every second, start and goal. Needs matplotlib;
+    no OpenGL."""
     import matplotlib
 
     matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    columns = min(columns, len(episodes))
+    rows = -(-len(episodes) // columns)
+    fig, axes = plt.subplots(rows, columns, figsize=(3.2 * columns, 3.3 * rows), dpi=110,
+                             squeeze=False)  # fmt: skip
+    for ax in axes.flat[len(episodes) :]:
+        ax.axis("off")
+    for ax, states in zip(axes.flat, episodes, strict=False):
+        _draw_episode(ax, env, states)
+    if title:
+        fig.suptitle(title, fontsize=10)
+    fig.tight_layout()
+    path = pathlib.Path(path)
+    fig.savefig(path)
+    plt.close(fig)
+    return path
+
+
+def _draw_episode(ax, env, states: Sequence[State]) -> None:
     import matplotlib.pyplot as plt
 
     cfg = env.cfg
@@ -84,7 +106,6 @@ def plot_episode(env, states: Sequence[State], path: str | pathlib.Path, title: 
     obstacles = np.array([jax.device_get(s.info["obstacle_xy"]) for s in states])
     goal = np.asarray(states[0].info["goal_xy"])
     h = cfg.arena_half_size
-    fig, ax = plt.subplots(figsize=(4.2, 4.2), dpi=120)
     ax.add_patch(plt.Rectangle((-h, -h), 2 * h, 2 * h, fill=False, lw=2, color="0.3"))
     for i in range(cfg.num_obstacles):
         mover = i >= cfg.num_pillars
@@ -104,18 +125,12 @@ def plot_episode(env, states: Sequence[State], path: str | pathlib.Path, title: 
     outcome = ("reached the goal" if float(end.metrics["success"]) else
                "collided" if float(end.metrics["collision"]) else
                "timed out" if float(end.metrics["timeout"]) else "still driving")  # fmt: skip
-    ax.set_title(f"{title}{', ' if title else ''}{outcome} after {len(states) - 1} steps",
-                 fontsize=9)  # fmt: skip
+    ax.set_title(f"{outcome} after {len(states) - 1} steps", fontsize=9)
     ax.set_xlim(-h - 0.1, h + 0.1)
     ax.set_ylim(-h - 0.1, h + 0.1)
     ax.set_aspect("equal")
     ax.set_xticks([])
     ax.set_yticks([])
-    fig.tight_layout()
-    path = pathlib.Path(path)
-    fig.savefig(path)
-    plt.close(fig)
-    return path
 
 
 def random_policy(params, obs, key, deterministic=True):
@@ -175,7 +190,7 @@ if __name__ == "__main__":
 
 __all__ = [
     "episode_states",
-    "plot_episode",
+    "plot_episodes",
     "random_policy",
     "render_episode",
     "render_states",

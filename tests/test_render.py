@@ -51,7 +51,7 @@ def test_plot_episode_draws_the_path_and_goal_without_opengl(tmp_path):
 
     env = envs.make("dynamic")
     states = render.episode_states(env, render.random_policy, None, jax.random.PRNGKey(0), 12)
-    path = render.plot_episode(env, states, tmp_path / "episode.png", title="random")
+    path = render.plot_episodes(env, [states, states[:5]], tmp_path / "episode.png", "random")
     image = iio.imread(path)[..., :3].astype(int)
     green = (image[..., 1] > 120) & (image[..., 0] < 150) & (image[..., 2] < 150)
     red = (image[..., 0] > 150) & (image[..., 1] < 100) & (image[..., 2] < 100)

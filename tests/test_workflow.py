@@ -126,8 +126,9 @@ def test_eval_writes_results_and_rejects_bad_input(experiment, monkeypatch, tmp_
     assert run_script("eval", argv, monkeypatch) == 0
     assert (tmp_path / f"eval_empty_ckpt{step}_stochastic.json").exists()
 
-    argv = [run, "--episodes", "8", "--random", "--out", tmp_path]  # the same-layout baseline
+    argv = [run, "--episodes", "8", "--random", "--plot", "2", "--out", tmp_path]  # a baseline
     assert run_script("eval", argv, monkeypatch) == 0
+    assert (tmp_path / "eval_empty_random_episodes.png").stat().st_size > 10_000
     random = json.loads((tmp_path / "eval_empty_random.json").read_text())
     assert random["algo"] == "random" and random["eval"]["episodes"]["value"] == 8
 
