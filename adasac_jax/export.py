@@ -46,6 +46,9 @@ def exported_policy(policy: Policy) -> ExportedPolicy:
         "control_dt": scene.control_dt,
         "max_speeds": [scene.robot.max_linear_speed, scene.robot.max_angular_speed],
         "obs_size": policy.make_env().observation_size,
+        "sim2real": {
+            k: list(v) if isinstance(v, tuple) else v for k, v in scene.sim2real_settings.items()
+        },  # fmt: skip
     }
     return ExportedPolicy(
         weights=tuple(np.asarray(layer["kernel"], np.float32) for layer in layers),

@@ -80,6 +80,7 @@ def test_exported_files_act_as_the_jax_policy(exported):
     assert np.std(expected, axis=0).min() > 0.01  # the policy is not constant
     meta = deploy.load(files["npz"]).meta
     assert meta["algo"] == algo and meta["control_dt"] == 0.1 and meta["num_lidar_beams"] == 24
+    assert meta["sim2real"] == {}  # trained without the sim-to-real settings
     assert deploy.load(files["onnx"]).meta == meta
 
 
