@@ -129,6 +129,22 @@ def test_forward_and_turn_in_place(env, jit_step, jit_reset_to):
     assert np.linalg.norm(np.asarray(xy - xy0)) < 0.01
 
 
+def test_plot_episodes_draws_path_goal_and_pillars_without_opengl(env, jit_step, jit_reset_to,
+                                                                  tmp_path):  # fmt: skip
+    import imageio.v3 as iio
+
+    from envs import render
+
+    layout = make_layout(env.cfg, start=(-1.0, -1.0), obstacles={0: (0.5, 0.3), 1: (-0.5, 1.0)})
+    states = drive(env, jit_step, jit_reset_to(jax.random.key(1), layout), [1.0, 0.3], 20)
+    path = render.plot_episodes(env, [states, states[:8]], tmp_path / "episodes.png", "a test")
+    image = iio.imread(path)[..., :3].astype(int)
+    green = (image[..., 1] > 120) & (image[..., 0] < 150) & (image[..., 2] < 150)
+    red = (image[..., 0] > 150) & (image[..., 1] < 100) & (image[..., 2] < 100)
+    assert green.sum() > 50 and red.sum() > 50  # the goal and the pillars
+    assert (image.sum(-1) < 60).sum() > 100  # the black path, arrows and walls
+
+
 def test_pillar_collision_terminates(env, jit_step, jit_reset_to):
     cfg = env.cfg
     layout = make_layout(cfg, start=(0.0, 0.0), goal=(-1.5, -1.5), obstacles={0: (0.6, 0.0)})

@@ -40,20 +40,3 @@ def test_render_episode_to_gif(tmp_path):
     assert green[0].any(), "the goal marker is not drawn"
     assert frames.std() > 10  # not a blank image
     assert iio.imread(gif, index=None).shape[0] == 4
-
-
-def test_plot_episode_draws_the_path_and_goal_without_opengl(tmp_path):
-    import imageio.v3 as iio
-    import jax
-
-    import envs
-    from envs import render
-
-    env = envs.make("dynamic")
-    states = render.episode_states(env, render.random_policy, None, jax.random.PRNGKey(0), 12)
-    path = render.plot_episodes(env, [states, states[:5]], tmp_path / "episode.png", "random")
-    image = iio.imread(path)[..., :3].astype(int)
-    green = (image[..., 1] > 120) & (image[..., 0] < 150) & (image[..., 2] < 150)
-    red = (image[..., 0] > 150) & (image[..., 1] < 100) & (image[..., 2] < 100)
-    assert green.sum() > 50 and red.sum() > 50  # the goal and the pillars
-    assert (image.sum(-1) < 60).sum() > 100  # the black path, arrows and walls
