@@ -143,14 +143,14 @@ def main() -> int:
     print(table)
     if args.render:
         try:
-            paths = _render(algo, params, scene, args, out / f"{stem}_videos")
+            paths = _render(policy, params, scene, args, out / f"{stem}_videos")
         except Exception as err:  # no GL back end, no ffmpeg
             print(f"error: rendering failed: {err}", file=sys.stderr)
             return 2
         print("videos: " + ", ".join(map(str, paths)))
     if args.plot:
         name = f"{who}, the first {args.plot} {args.split} episodes of {cfg['scene']}"
-        print(f"plot: {_plot(algo, params, scene, args, out / f'{stem}_episodes.png', name)}")
+        print(f"plot: {_plot(policy, params, scene, args, out / f'{stem}_episodes.png', name)}")
     return 0
 
 
@@ -176,7 +176,7 @@ def _write(path: pathlib.Path, text: str) -> None:
     os.replace(tmp, path)
 
 
-def _render(algo, params, scene, args, folder: pathlib.Path) -> list[pathlib.Path]:
+def _render(policy, params, scene, args, folder: pathlib.Path) -> list[pathlib.Path]:
 
     from envs import render
 
@@ -185,18 +185,18 @@ def _render(algo, params, scene, args, folder: pathlib.Path) -> list[pathlib.Pat
     keys = layouts.episode_keys(args.split, args.render)  # the first episodes of the set
     paths = []
     for i, key in enumerate(keys):
-        frames = render.render_episode(env, algo.policy, params, key)
+        frames = render.render_episode(env, policy, params, key)
         path = folder / f"episode_{i}.{args.video_format}"
         paths.append(render.write_video(frames, path, fps=1.0 / scene.control_dt))
     return paths
 
 
-def _plot(algo, params, scene, args, path: pathlib.Path, title: str) -> pathlib.Path:
+def _plot(policy, params, scene, args, path: pathlib.Path, title: str) -> pathlib.Path:
     from envs import render
 
     env = envs.NavEnv(scene)
     keys = layouts.episode_keys(args.split, args.plot)  # the first episodes of the set
-    episodes = [render.episode_states(env, algo.policy, params, key) for key in keys]
+    episodes = [render.episode_states(env, policy, params, key) for key in keys]
     return render.plot_episodes(env, episodes, path, title)
 
 
