@@ -64,6 +64,16 @@ def with_learning_rate(opt_state, rate):
     return opt_state._replace(hyperparams={**opt_state.hyperparams, "learning_rate": new})
 
 
+def set_clipped_adam_rate(state, rates: dict):
+    """`set_learning_rates` of an algorithm with one rate, `learning_rate`, in an
+    `optax.chain(clip_by_global_norm, inject_hyperparams(adam))` at `state.opt_state`."""
+    check_rates(rates, ("learning_rate",))
+    if "learning_rate" not in rates:
+        return state
+    clip, adam = state.opt_state
+    return state.replace(opt_state=(clip, with_learning_rate(adam, rates["learning_rate"])))
+
+
 def check_rates(rates: dict, names: tuple[str, ...]) -> None:
     unknown = sorted(set(rates) - set(names))
     if unknown:

@@ -21,7 +21,7 @@ import optax
 from flax import struct
 
 from adasac_jax import config_checks, losses
-from adasac_jax.agent import Algorithm, PolicyParams, check_rates, with_learning_rate
+from adasac_jax.agent import Algorithm, PolicyParams, set_clipped_adam_rate
 from adasac_jax.buffer import BufferState, Transition, buffer_init, buffer_rows, buffer_sample
 from adasac_jax.gradients import gradient_step
 from adasac_jax.networks import QNetwork
@@ -235,15 +235,7 @@ def make_dqn(config: DQNConfig, env, shards: Shards = ONE_DEVICE) -> Algorithm:
         metrics.update({f"finite/{k}": v for k, v in finite.items()})
         return state, metrics
 
-    def set_learning_rates(state, rates: dict):
-        check_rates(rates, ("learning_rate",))
-        if "learning_rate" not in rates:
-            return state
-        clip, adam = state.opt_state  # optax.chain(clip_by_global_norm, inject_hyperparams(adam))
-        adam = with_learning_rate(adam, rates["learning_rate"])
-        return state.replace(opt_state=(clip, adam))
-
     return Algorithm(
         config=cfg, init=init, prefill=prefill, train_iteration=train_iteration,
-        policy=policy, set_learning_rates=set_learning_rates, learning_rates=("learning_rate",),
+        policy=policy, set_learning_rates=set_clipped_adam_rate, learning_rates=("learning_rate",),
     )  # fmt: skip
