@@ -98,7 +98,8 @@ def main() -> int:
             **settings,
         }
         scene = scene_config(cfg)
-        algo = make_algorithm(cfg["algo"], cfg, envs.AutoReset(envs.NavEnv(scene)))
+        env = envs.NavEnv(scene, batch_size=cfg["num_envs"])
+        algo = make_algorithm(cfg["algo"], cfg, envs.AutoReset(env))
         params = load_policy_params(run, cfg, algo, args.checkpoint)
         policy = algo.policy
         if args.random:
@@ -180,7 +181,7 @@ def _render(policy, params, scene, args, folder: pathlib.Path) -> list[pathlib.P
 
     from envs import render
 
-    env = envs.NavEnv(scene)
+    env = envs.NavEnv(scene, batch_size=1)  # one episode at a time
     folder.mkdir(parents=True, exist_ok=True)
     keys = layouts.episode_keys(args.split, args.render)  # the first episodes of the set
     paths = []
@@ -194,7 +195,7 @@ def _render(policy, params, scene, args, folder: pathlib.Path) -> list[pathlib.P
 def _plot(policy, params, scene, args, path: pathlib.Path, title: str) -> pathlib.Path:
     from envs import render
 
-    env = envs.NavEnv(scene)
+    env = envs.NavEnv(scene, batch_size=1)  # one episode at a time
     keys = layouts.episode_keys(args.split, args.plot)  # the first episodes of the set
     episodes = [render.episode_states(env, policy, params, key) for key in keys]
     return render.plot_episodes(env, episodes, path, title)

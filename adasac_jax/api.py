@@ -50,9 +50,10 @@ class Policy:
         """The run's scene config (or scene `name` with the run's settings)."""
         return trainer.scene_config(self.config, name)
 
-    def make_env(self, scene: str | None = None) -> envs.NavEnv:
-        """The raw env the policy was trained in (or scene `scene` with its settings)."""
-        return envs.NavEnv(self.scene(scene))
+    def make_env(self, scene: str | None = None, batch_size: int | None = None) -> envs.NavEnv:
+        """The raw env the policy was trained in (or scene `scene` with its settings);
+        `batch_size`: the envs to be stepped together, which physics_impl="warp" needs."""
+        return envs.NavEnv(self.scene(scene), batch_size=batch_size)
 
 
 @functools.lru_cache(maxsize=16)
@@ -70,7 +71,8 @@ def load_policy(
         raise CheckpointError(f"no run directory at {run_dir}")
     cfg = trainer.read_config(run_dir)
     trainer.validate(cfg)
-    algo = make_algorithm(cfg["algo"], cfg, envs.AutoReset(envs.NavEnv(trainer.scene_config(cfg))))
+    env = envs.NavEnv(trainer.scene_config(cfg), batch_size=cfg["num_envs"])
+    algo = make_algorithm(cfg["algo"], cfg, envs.AutoReset(env))
     params = trainer.load_policy_params(run_dir, cfg, algo, checkpoint)
     return Policy(run_dir, cfg["algo"], cfg, params, deterministic, algo.policy)
 

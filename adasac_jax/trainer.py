@@ -159,6 +159,9 @@ class TrainArgs:
     PPO (off: after it)."""
     normalize_obs: bool = True
     """Normalise observations with running statistics."""
+    physics_impl: Literal["jax", "warp"] = "jax"
+    """MJX back end of the physics step (envs.SceneConfig): jax, or warp (MuJoCo Warp; pip
+    install -e ".[warp]"). No per-episode friction or mass with warp."""
     obstacle_contacts: bool = False
     """Simulate the chassis's contact forces with walls and obstacles (envs.SceneConfig); a
     collision ends the episode either way."""
@@ -253,6 +256,7 @@ def resolve(args: TrainArgs) -> dict:
         preset=preset,
         seed=args.seed,
         normalize_obs=args.normalize_obs,
+        physics_impl=args.physics_impl,
         obstacle_contacts=args.obstacle_contacts,
         reward_weights=None if args.reward_weights is None else tuple(args.reward_weights),
         scene_overrides={
@@ -331,7 +335,7 @@ def validate(cfg: dict) -> None:
 DISCRETE_FIELDS = ("discrete_linear", "discrete_angular")
 """The TrainArgs fields that set Q-learning's discrete action set."""
 
-SCENE_FIELDS = ("obstacle_contacts", "lidar_frames", *DISCRETE_FIELDS)
+SCENE_FIELDS = ("physics_impl", "obstacle_contacts", "lidar_frames", *DISCRETE_FIELDS)
 """The TrainArgs fields that are envs.SceneConfig fields."""
 
 
@@ -442,6 +446,7 @@ def migrate_config(cfg: dict) -> dict:
         cfg["reward_weights"] = tuple(cfg["reward_weights"])
     cfg.setdefault("eval_every", 0)
     cfg.setdefault("scene_overrides", {})
+    cfg.setdefault("physics_impl", "jax")
     cfg.setdefault("keep_checkpoints", 3)
     cfg.setdefault("validation_episodes", 100)
     cfg.setdefault("validation_last", 3)
@@ -1236,8 +1241,8 @@ def _compiled(program_key: str):
     process (a resumed run or a notebook's second run does not compile again)."""
     cfg = json.loads(program_key)
     cfg["hidden"] = tuple(cfg["hidden"])
-    env = envs.AutoReset(envs.NavEnv(scene_config(cfg)))
     devices = cfg.get("devices", 1)
+    env = envs.AutoReset(envs.NavEnv(scene_config(cfg), batch_size=cfg["num_envs"] // devices))
     algo = make_algorithm(cfg["algo"], cfg, env, parallel.Shards(count=devices))
     functions = (algo.init, algo.prefill, algo.train_iteration)
     if devices > 1:
@@ -1308,7 +1313,8 @@ def _forget(key, future) -> None:
 
 @functools.lru_cache(maxsize=8)
 def _compiled_evaluator(policy, scene: envs.SceneConfig, episodes: int, deterministic: bool):
-    return jax.jit(make_evaluator(envs.NavEnv(scene), policy, episodes, deterministic))
+    env = envs.NavEnv(scene, batch_size=episodes)
+    return jax.jit(make_evaluator(env, policy, episodes, deterministic))
 
 
 def compile_evaluation(

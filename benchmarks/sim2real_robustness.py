@@ -81,7 +81,8 @@ def test_all(args, runs: dict[str, list[pathlib.Path]]) -> list[dict]:
     clean = trainer.scene_config({**first, "scene_overrides": {}})
     # one policy function for every run (the same network), so that each test condition
     # compiles its evaluator once
-    algo = make_algorithm(first["algo"], first, envs.AutoReset(envs.NavEnv(clean)))
+    env = envs.AutoReset(envs.NavEnv(clean, batch_size=first["num_envs"]))
+    algo = make_algorithm(first["algo"], first, env)
     params = {
         (condition, d): trainer.load_policy_params(d, trainer.read_config(d), algo, None)
         for condition, dirs in runs.items()

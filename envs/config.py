@@ -117,6 +117,12 @@ class SceneConfig:
     """Line-search iterations per solver iteration (opt.ls_iterations). Batched, every one of
     them runs (MJX's line search is a scan whose finished iterations compute and discard); 4
     give the trajectories of 8 up to float rounding, 3 do not (docs/lab/benchmarks.md)."""
+    physics_impl: Literal["jax", "warp"] = "jax"
+    """MJX back end of the physics step: "jax" (MJX's JAX implementation) or "warp" (MuJoCo
+    Warp through MJX, needing warp-lang: pip install -e ".[warp]"; its CPU back end runs
+    too). The lidar and the collision checks run on JAX either way: they read the obstacle
+    model, not the physics data. Warp takes no per-episode friction or mass
+    (friction_range, mass_range)."""
     obstacle_contacts: bool = False
     """Simulate the chassis's contacts with walls and obstacles (their forces). A collision ends
     the episode at the end of the control step in which it begins, so these forces would act
@@ -226,7 +232,18 @@ class SceneConfig:
         self._validate_obstacle_fit()
         self._validate_reward()
         self._validate_sim2real()
+        self._validate_physics_impl()
         return self
+
+    def _validate_physics_impl(self) -> None:
+        if self.physics_impl not in ("jax", "warp"):
+            raise ValueError(f"physics_impl must be 'jax' or 'warp', got {self.physics_impl!r}")
+        if self.physics_impl == "warp" and self.randomizes_physics:
+            raise ValueError(
+                "physics_impl='warp' takes no friction_range or mass_range (the per-episode "
+                f"physics model is a JAX-back-end feature), got friction_range="
+                f"{self.friction_range}, mass_range={self.mass_range}"
+            )
 
     def _validate_sim2real(self) -> None:
         if not 0 <= self.lidar_dropout < 1:

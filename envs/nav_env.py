@@ -83,16 +83,59 @@ def chassis_clearance(
     return jnp.concatenate([to_planes, to_capsules])
 
 
+WARP_CONTACTS_PER_GEOM = 4
+"""Contacts MuJoCo Warp makes room for per colliding geom of one env (naconmax): a box or a
+cylinder on a plane makes up to 4; the physics model has a few such geoms."""
+
+
+def physics_model_and_data(
+    mj_model: mujoco.MjModel, impl: str, batch_size: int | None = None
+) -> tuple[mjx.Model, mjx.Data]:
+    """The MJX model and one env's initial data of `mj_model` on back end `impl` ("jax" or
+    "warp"). Warp allocates the contacts of every env of the batch in one buffer, up front:
+    room for each geom that collides (WARP_CONTACTS_PER_GEOM) in each of `batch_size` envs."""
+    if impl == "jax":
+        model = mjx.put_model(mj_model)
+        return model, mjx.make_data(model)
+    if batch_size is None or batch_size < 1:
+        raise ValueError(
+            "physics_impl='warp' needs the batch size when the env is built, "
+            f"NavEnv(cfg, batch_size=N): MuJoCo Warp allocates every env's contacts up front "
+            f"(got batch_size={batch_size!r})"
+        )
+    try:
+        model = mjx.put_model(mj_model, impl="warp")
+        from mujoco.mjx.third_party import mujoco_warp
+    except (ImportError, RuntimeError) as err:
+        raise RuntimeError(
+            f"physics_impl='warp' needs MuJoCo Warp (pip install -e \".[warp]\"): {err}"
+        ) from err
+    # the solver's iteration limits are the scene's choice (solver_iterations): no warning
+    # each step when a step reaches them, as MJX's JAX back end gives none
+    limits = mujoco_warp.OverflowType.ITERATIONS | mujoco_warp.OverflowType.LS_ITERATIONS
+    option = model.opt._impl.replace(warn_overflow=int(model.opt._impl.warn_overflow & ~limits))
+    model = model.replace(opt=model.opt.replace(_impl=option))
+    colliding = int(np.sum((mj_model.geom_contype != 0) | (mj_model.geom_conaffinity != 0)))
+    contacts = WARP_CONTACTS_PER_GEOM * max(colliding, 1)  # one env's
+    # constraint rows of one env: a pyramidal cone has 2 (condim - 1) per contact
+    rows = contacts * 2 * max(int(mj_model.geom_condim.max()) - 1, 1) + mj_model.nv
+    data = mjx.make_data(mj_model, impl="warp", naconmax=contacts * batch_size, njmax=rows)
+    return model, data
+
+
 class NavEnv(brax_base.Env):
     """Goal reaching among static pillars and moving obstacles (see docs/env.md)."""
 
-    def __init__(self, cfg: SceneConfig):
+    def __init__(self, cfg: SceneConfig, batch_size: int | None = None):
+        """`batch_size`: the envs stepped together (vmapped), needed by physics_impl="warp"
+        only, which allocates their contacts up front."""
         self.cfg = cfg.validate()
         self.mj_model, self.ids = build_physics_model(cfg)
         """The model `pipeline_state` belongs to: the robot on the floor, unless the chassis's
         obstacle contacts are on (then the whole scene). Obstacles and goal live in `info`."""
-        self.mjx_model = mjx.put_model(self.mj_model)
-        self._data0 = mjx.make_data(self.mjx_model)
+        self.mjx_model, self._data0 = physics_model_and_data(
+            self.mj_model, cfg.physics_impl, batch_size
+        )
         self.scene_model, self.scene_ids = build_model(cfg)
         """The whole scene (robot, walls, obstacles, goal marker), for `scene_data`."""
         self.obstacle_model, self.obstacle_ids = build_obstacle_model(cfg)
