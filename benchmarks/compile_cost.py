@@ -30,7 +30,7 @@ from mujoco.mjx._src import forward as mjx_forward
 from mujoco.mjx._src import solver as mjx_solver
 
 import envs
-from adasac_jax import trainer
+from adasac_jax import layouts, trainer
 from envs.layout import sample_layout
 
 
@@ -54,9 +54,10 @@ def program_costs(algo: str, args) -> list[dict]:
     )
     key = jax.random.PRNGKey(0)
     state = jax.eval_shape(init, key)
+    episode_keys = layouts.episode_keys("test", args.eval_episodes)
     programs = [("init", init, (key,)), ("prefill", prefill, (state,)),
                 ("train_iteration", iterate, (state,)),
-                ("evaluator", evaluator, (state.policy_params, key))]  # fmt: skip
+                ("evaluator", evaluator, (state.policy_params, episode_keys))]  # fmt: skip
     return [{"program": name, **lower_and_compile(jitted, arguments)}
             for name, jitted, arguments in programs]  # fmt: skip
 
@@ -64,7 +65,7 @@ def program_costs(algo: str, args) -> list[dict]:
 def env_piece_costs(cfg: dict) -> list[dict]:
     """One row per piece of the env step, each jitted alone over the resolved config's batch of
     envs."""
-    env = envs.NavEnv(trainer.scene_config(cfg))
+    env = envs.NavEnv(trainer.scene_config(cfg), batch_size=cfg["num_envs"])
     wrapped, m, batch = envs.AutoReset(env), env.mjx_model, cfg["num_envs"]
     keys = jax.random.split(jax.random.PRNGKey(0), batch)
     state = jax.eval_shape(jax.vmap(wrapped.reset), keys)

@@ -6,6 +6,7 @@
     python benchmarks/env_throughput.py --auto-reset ours every-env brax  # resets: finished envs,
                                                                           # every env, Brax's
     python benchmarks/env_throughput.py --solver 4/4 4/8  # solver / line-search iterations
+    python benchmarks/env_throughput.py --physics jax warp  # MJX's back ends (warp: .[warp])
 
 Random actions, auto-reset on, one jitted lax.scan of `--steps` batched steps per measurement
 (compile excluded, timed over `--repeats` calls after one warm-up). `--auto-reset ours` is
@@ -32,19 +33,21 @@ import envs
 
 def measure(
     scene: str, batch: int, beams: int, steps: int, repeats: int, contacts: bool, auto_reset: str,
-    solver: tuple[int, int],
+    solver: tuple[int, int], physics: str = "jax",
 ) -> tuple[float, float]:  # fmt: skip
     options = dict(
         num_lidar_beams=beams, obstacle_contacts=contacts, solver_iterations=solver[0],
-        solver_ls_iterations=solver[1],
+        solver_ls_iterations=solver[1], physics_impl=physics,
     )  # fmt: skip
     keys = jax.random.split(jax.random.PRNGKey(0), batch)
     if auto_reset == "brax":  # batched inside (Brax's VmapWrapper)
+        if physics != "jax":
+            raise SystemExit("--auto-reset brax steps the jax back end only")
         raw = brax_reference.brax_env(scene, **options)
         env = brax_wrappers.wrap(raw, episode_length=raw.unwrapped.cfg.episode_length)
         reset, step = env.reset, env.step
     else:
-        env = envs.AutoReset(envs.make(scene, **options))
+        env = envs.AutoReset(envs.make(scene, batch_size=batch, **options))
         reset = jax.vmap(env.reset)
         step = env.step_batch if auto_reset == "ours" else jax.vmap(env.step)
     state = jax.jit(reset)(keys)
@@ -79,20 +82,23 @@ def main() -> None:
                         "wrappers (back to each env's first state)")  # fmt: skip
     parser.add_argument("--solver", type=solver_pair, nargs="+", default=[default_solver()],
                         help="ITERATIONS/LS_ITERATIONS pairs")  # fmt: skip
+    parser.add_argument("--physics", nargs="+", choices=["jax", "warp"], default=["jax"],
+                        help="SceneConfig.physics_impl")  # fmt: skip
     args = parser.parse_args()
     print(hardware(f"scene {args.scene}"))
-    print("| auto-reset | obstacle contacts | solver | beams | batch | env steps/s | compile s |"
-          "\n|" + "---|" * 7)  # fmt: skip
+    print("| physics | auto-reset | obstacle contacts | solver | beams | batch | env steps/s | "
+          "compile s |\n|" + "---|" * 8)  # fmt: skip
     settings = itertools.product(
-        args.auto_reset, args.obstacle_contacts, args.solver, args.beams, args.batches
-    )
-    for auto_reset, contacts, solver, beams, batch in settings:
+        args.physics, args.auto_reset, args.obstacle_contacts, args.solver, args.beams,
+        args.batches,
+    )  # fmt: skip
+    for physics, auto_reset, contacts, solver, beams, batch in settings:
         sps, compile_s = measure(
             args.scene, batch, beams, args.steps, args.repeats, contacts == "on", auto_reset,
-            solver,
+            solver, physics,
         )  # fmt: skip
-        print(f"| {auto_reset} | {contacts} | {solver[0]}/{solver[1]} | {beams} | {batch} | "
-              f"{sps:,.0f} | {compile_s:.1f} |", flush=True)  # fmt: skip
+        print(f"| {physics} | {auto_reset} | {contacts} | {solver[0]}/{solver[1]} | {beams} | "
+              f"{batch} | {sps:,.0f} | {compile_s:.1f} |", flush=True)  # fmt: skip
 
 
 if __name__ == "__main__":

@@ -39,10 +39,14 @@ def default_config(name: str = "dynamic") -> SceneConfig:
     return _SCENES[name]
 
 
-def make(name: str = "dynamic", config: SceneConfig | None = None, **overrides) -> NavEnv:
-    """Builds the env of scene `name` (or of `config`), with field `overrides` applied."""
+def make(
+    name: str = "dynamic", config: SceneConfig | None = None, batch_size: int | None = None,
+    **overrides,
+) -> NavEnv:  # fmt: skip
+    """Builds the env of scene `name` (or of `config`), with field `overrides` applied;
+    `batch_size`: the envs stepped together (physics_impl="warp" needs it)."""
     cfg = config if config is not None else default_config(name)
-    return NavEnv(cfg.replace(**overrides) if overrides else cfg)
+    return NavEnv(cfg.replace(**overrides) if overrides else cfg, batch_size=batch_size)
 
 
 __all__ = [
