@@ -86,22 +86,30 @@ class Curve:
     wall_time: np.ndarray
 
 
-def read_metrics(run_dir: str | pathlib.Path) -> list[dict]:
-    """A run's metrics.jsonl rows (or those of metrics.jsonl.gz, as results/ keeps them)."""
+def read_metrics(
+    run_dir: str | pathlib.Path, up_to_iteration: int | None = None, missing_ok: bool = False
+) -> list[dict]:
+    """A run's metrics.jsonl rows (or those of metrics.jsonl.gz, as results/ keeps them), up
+    to iteration `up_to_iteration` if given; a line cut by a kill is skipped. Without either
+    file: FileNotFoundError, or no rows with `missing_ok`."""
     run_dir = pathlib.Path(run_dir)
     path = run_dir / "metrics.jsonl"
     if path.exists():
         text = path.read_text()
     elif path.with_suffix(".jsonl.gz").exists():
         text = gzip.decompress(path.with_suffix(".jsonl.gz").read_bytes()).decode()
+    elif missing_ok:
+        return []
     else:
         raise FileNotFoundError(f"no metrics.jsonl in {run_dir}")
     rows = []
     for line in text.splitlines():
         try:
-            rows.append(json.loads(line))
-        except json.JSONDecodeError:  # a line cut by a kill
+            row = json.loads(line)
+        except json.JSONDecodeError:
             continue
+        if up_to_iteration is None or row["iteration"] <= up_to_iteration:
+            rows.append(row)
     return rows
 
 

@@ -36,6 +36,7 @@ from adasac_jax.algorithms import (
 )
 from adasac_jax.checkpoint import Checkpointer, CheckpointError, WriteError, describe
 from adasac_jax.evaluation import make_evaluator, summarise
+from adasac_jax.metrics import read_metrics
 from adasac_jax.report import hardware
 from envs.nav_env import OUTCOMES
 
@@ -522,20 +523,6 @@ def _atomic_write(path: pathlib.Path, data: bytes) -> None:
                          "it are kept") from err  # fmt: skip
 
 
-def _read_metrics(path: pathlib.Path, up_to_iteration: int) -> list[dict]:
-    if not path.exists():
-        return []
-    rows = []
-    for line in path.read_text().splitlines():
-        try:
-            row = json.loads(line)
-        except json.JSONDecodeError:  # a line cut by a kill
-            continue
-        if row["iteration"] <= up_to_iteration:
-            rows.append(row)
-    return rows
-
-
 def parse_seeds(tokens: tuple[str, ...] | list[str]) -> list[int]:
     """Seeds from tokens such as ("0-9",) or ("0", "3", "7"); a ValueError names a bad one."""
     seeds = []
@@ -874,7 +861,7 @@ def _train_group(runs, progress: bool, stop, tensorboard: bool = False) -> list:
                 changed = "".join(f"; {k} {c['from']} -> {c['to']}" for k, c in changes.items())
                 print(f"resuming {run_dir} from iteration {iteration}{changed}", file=sys.stderr,
                       flush=True)  # fmt: skip
-            rows = _read_metrics(metrics_path, int(seed_state.counters.iteration))
+            rows = read_metrics(run_dir, int(seed_state.counters.iteration), missing_ok=True)
             offsets[i] = rows[-1]["wall_time"] if rows else 0.0
             if writer:
                 _atomic_write(metrics_path, "".join(json_text(r) + "\n" for r in rows).encode())
@@ -1042,7 +1029,7 @@ def _train_group(runs, progress: bool, stop, tensorboard: bool = False) -> list:
             seed_episodes = {k: _take(v, i, n) for k, v in result.items()}
             summary[name] = summarise(seed_episodes)
             episodes[name] = {k: np.asarray(v).round(5).tolist() for k, v in seed_episodes.items()}
-        rows = _read_metrics(dirs[i] / "metrics.jsonl", int(host[i].iteration))
+        rows = read_metrics(dirs[i], int(host[i].iteration), missing_ok=True)
         summary.update(
             validation=last_validations(rows, cfg0["validation_last"]),
             env_steps=int(host[i].env_steps),
