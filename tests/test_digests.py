@@ -31,6 +31,7 @@ if __name__ == "__main__":  # run as a script: train.py's JAX settings, before J
 import jax  # noqa: E402
 
 from adasac_jax.algorithms import ALGORITHMS  # noqa: E402
+from adasac_jax.metrics import read_metrics  # noqa: E402
 from adasac_jax.trainer import TrainArgs, train  # noqa: E402
 
 DIGESTS = pathlib.Path(__file__).with_name("digests.json")
@@ -69,8 +70,7 @@ def run_digests(algo: str, out: pathlib.Path) -> dict[str, str]:
     """Trains the short run of `algo` under `out` and returns its three digests."""
     train(TrainArgs(algo=algo, out=str(out), name=algo, **RUN))
     run = out / algo
-    rows = [json.loads(line) for line in (run / "metrics.jsonl").read_text().splitlines()]
-    rows = [{k: v for k, v in r.items() if k not in VOLATILE} for r in rows]
+    rows = [{k: v for k, v in r.items() if k not in VOLATILE} for r in read_metrics(run)]
     return {
         "policy": _sha((run / "policy.msgpack").read_bytes()),
         "metrics": _sha(json.dumps(rows, sort_keys=True).encode()),

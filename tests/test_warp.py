@@ -77,7 +77,7 @@ def test_warp_rollout_follows_the_jax_back_end(both):
 @needs_warp
 def test_a_training_run_on_warp_is_finite_and_writes_its_policy(tmp_path):
     """train.py's programs (init, prefill, iterations, the evaluator) on warp data."""
-    from adasac_jax.trainer import TrainArgs, train
+    from adasac_jax.trainer import TrainArgs, read_config, train
 
     summary = train(TrainArgs(algo="improved_sac", scene="empty", preset="smoke",
                               physics_impl="warp", eval_episodes=8, progress=False,
@@ -85,13 +85,7 @@ def test_a_training_run_on_warp_is_finite_and_writes_its_policy(tmp_path):
     assert summary["env_steps"] > 0 and summary["grad_steps"] > 0
     assert np.isfinite(summary["eval"]["return"]["value"])
     assert (tmp_path / "warp" / "policy.msgpack").stat().st_size > 0
-    assert json_config(tmp_path / "warp")["physics_impl"] == "warp"
+    assert read_config(tmp_path / "warp")["physics_impl"] == "warp"
     policy = adasac_jax.load_policy(tmp_path / "warp")  # the API and eval.py's way back in
     again = adasac_jax.evaluate(policy, episodes=8)
     assert again["success_rate"] == summary["eval"]["success_rate"]
-
-
-def json_config(run_dir):
-    import json
-
-    return json.loads((run_dir / "config.json").read_text())
