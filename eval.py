@@ -25,14 +25,10 @@ import envs  # noqa: E402
 from adasac_jax import layouts  # noqa: E402
 from adasac_jax.algorithms import make_algorithm  # noqa: E402
 from adasac_jax.checkpoint import CheckpointError  # noqa: E402
+from adasac_jax.config import scene_config, validate  # noqa: E402
 from adasac_jax.evaluation import markdown_table  # noqa: E402
-from adasac_jax.trainer import (  # noqa: E402
-    evaluate_policy,
-    load_policy_params,
-    read_config,
-    scene_config,
-    validate,
-)
+from adasac_jax.programs import evaluate_policy  # noqa: E402
+from adasac_jax.run_dir import load_policy_params, read_config  # noqa: E402
 
 
 @dataclasses.dataclass

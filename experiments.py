@@ -33,6 +33,8 @@ runtime.apply_defaults()  # the same JAX settings as train.py, before JAX starts
 import tyro  # noqa: E402
 
 from adasac_jax.checkpoint import CheckpointError  # noqa: E402
+from adasac_jax.config import TrainArgs, parse_seeds, resolve  # noqa: E402
+from adasac_jax.loop import Interrupted, train_group  # noqa: E402
 from adasac_jax.metrics import ConvergenceRule  # noqa: E402
 from adasac_jax.report import (  # noqa: E402
     build_table,
@@ -47,17 +49,9 @@ from adasac_jax.report import (  # noqa: E402
     sensitivity_table,
     write_runs_csv,
 )
+from adasac_jax.run_dir import create_runs, source_commit  # noqa: E402
 from adasac_jax.tables import ARMS, TABLES  # noqa: E402
-from adasac_jax.trainer import (  # noqa: E402
-    Interrupted,
-    TrainArgs,
-    create_runs,
-    open_resume,
-    parse_seeds,
-    resolve,
-    source_commit,
-    train_group,
-)
+from adasac_jax.trainer import open_resume  # noqa: E402
 
 EVAL_EVERY = {"paper": 150, "cpu": 25, "gpu": 25, "smoke": 3}
 """Iterations between validation evaluations per preset (about ten per run)."""

@@ -15,13 +15,9 @@ runtime.apply_defaults()  # before JAX starts; variables the user set are left a
 import tyro  # noqa: E402
 
 from adasac_jax.checkpoint import CheckpointError  # noqa: E402
-from adasac_jax.trainer import (  # noqa: E402
-    Interrupted,
-    TrainArgs,
-    TrainingDiverged,
-    given_flags,
-    train_runs,
-)
+from adasac_jax.config import TrainArgs, given_flags  # noqa: E402
+from adasac_jax.loop import Interrupted, TrainingDiverged  # noqa: E402
+from adasac_jax.trainer import train_runs  # noqa: E402
 
 
 def main() -> int:

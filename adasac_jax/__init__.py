@@ -5,7 +5,7 @@ are imported on first use, so that `import adasac_jax.runtime` can set JAX's opt
 JAX starts.
 """
 
-__version__ = "0.19.0"
+__version__ = "0.20.0"
 """The package version (pyproject.toml reads it from here), recorded in every run's final.json."""
 
 __all__ = ["Policy", "__version__", "evaluate", "load_policy"]

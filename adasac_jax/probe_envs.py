@@ -9,9 +9,9 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
-from adasac_jax import runtime
+from envs import startup
 
-runtime.import_mjx_quietly()  # before brax imports mujoco.mjx
+startup.import_mjx_quietly()  # before brax imports mujoco.mjx
 
 from brax.envs import base as brax_base  # noqa: E402
 

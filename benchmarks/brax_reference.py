@@ -31,9 +31,9 @@ import jax.numpy as jnp
 import optax
 from flax import struct
 
-from adasac_jax import runtime
+from envs import startup
 
-runtime.import_mjx_quietly()  # before brax imports mujoco.mjx
+startup.import_mjx_quietly()  # before brax imports mujoco.mjx
 
 from brax import envs as brax_envs  # noqa: E402
 from brax.envs import base as brax_base  # noqa: E402

@@ -11,7 +11,7 @@ import time
 
 import jax
 
-from adasac_jax import trainer
+from adasac_jax import config, trainer
 from adasac_jax.report import hardware
 
 __all__ = [
@@ -55,7 +55,7 @@ def train_args(algo: str, seed: int, args) -> trainer.TrainArgs:
 def scene_overrides(values: dict) -> dict:
     """The values that are scene fields (train.py passes them to envs.SceneConfig), for the
     env a Brax trainer is given: the preset's `lidar_frames` and what the command changes."""
-    return {k: v for k, v in values.items() if k in trainer.SCENE_FIELDS}
+    return {k: v for k, v in values.items() if k in config.SCENE_FIELDS}
 
 
 def time_calls(run, carry, repeats: int) -> tuple[float, float]:

@@ -30,7 +30,7 @@ from mujoco.mjx._src import forward as mjx_forward
 from mujoco.mjx._src import solver as mjx_solver
 
 import envs
-from adasac_jax import layouts, trainer
+from adasac_jax import layouts, programs, trainer
 from envs.layout import sample_layout
 
 
@@ -49,17 +49,17 @@ def program_costs(algo: str, args) -> list[dict]:
     """One row per program: seconds to lower, seconds to compile, lines of StableHLO."""
     cfg = trainer.resolve(train_args(algo, 0, args))
     algo_fns, init, prefill, iterate = trainer.compiled_program(cfg)
-    evaluator = trainer._compiled_evaluator(  # train.py's final evaluation
+    evaluator = programs.evaluator_program(  # train.py's final evaluation
         algo_fns.policy, trainer.scene_config(cfg), args.eval_episodes, True
     )
     key = jax.random.PRNGKey(0)
     state = jax.eval_shape(init, key)
     episode_keys = layouts.episode_keys("test", args.eval_episodes)
-    programs = [("init", init, (key,)), ("prefill", prefill, (state,)),
+    jobs = [("init", init, (key,)), ("prefill", prefill, (state,)),
                 ("train_iteration", iterate, (state,)),
                 ("evaluator", evaluator, (state.policy_params, episode_keys))]  # fmt: skip
     return [{"program": name, **lower_and_compile(jitted, arguments)}
-            for name, jitted, arguments in programs]  # fmt: skip
+            for name, jitted, arguments in jobs]  # fmt: skip
 
 
 def env_piece_costs(cfg: dict) -> list[dict]:

@@ -27,7 +27,7 @@ HERE = pathlib.Path(__file__).resolve().parent
 def measure(args) -> dict:
     from common import hardware
 
-    from adasac_jax import trainer
+    from adasac_jax import run_dir, trainer
 
     base = trainer.resolve(trainer.TrainArgs(
         algo=args.algo, scene=args.scene, preset=args.preset, total_env_steps=args.total_env_steps,
@@ -37,7 +37,7 @@ def measure(args) -> dict:
     n = args.child
     with tempfile.TemporaryDirectory() as tmp:
         cfgs = [{**base, "seed": seed} for seed in range(n)]
-        runs = trainer.create_runs(tmp, cfgs, [f"s{seed}" for seed in range(n)])
+        runs = run_dir.create_runs(tmp, cfgs, [f"s{seed}" for seed in range(n)])
         tic = time.perf_counter()
         outcomes = trainer.train_group(runs, progress=False)
         total = time.perf_counter() - tic

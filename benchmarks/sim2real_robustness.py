@@ -30,7 +30,7 @@ runtime.apply_defaults()
 
 import adasac_jax  # noqa: E402
 import envs  # noqa: E402
-from adasac_jax import report, trainer  # noqa: E402
+from adasac_jax import report, run_dir, trainer  # noqa: E402
 from adasac_jax.algorithms import make_algorithm  # noqa: E402
 
 PERTURBATIONS = {
@@ -84,7 +84,7 @@ def test_all(args, runs: dict[str, list[pathlib.Path]]) -> list[dict]:
     env = envs.AutoReset(envs.NavEnv(clean, batch_size=first["num_envs"]))
     algo = make_algorithm(first["algo"], first, env)
     params = {
-        (condition, d): trainer.load_policy_params(d, trainer.read_config(d), algo, None)
+        (condition, d): run_dir.load_policy_params(d, trainer.read_config(d), algo, None)
         for condition, dirs in runs.items()
         for d in dirs
     }
@@ -137,7 +137,7 @@ def markdown(rows: list[dict], args, runs) -> str:
         + ("" if tests == list(PERTURBATIONS) else " --tests " + " ".join(tests))
         + "`",
         f"Date {datetime.date.today()}, {report.hardware()}, version "
-        f"{adasac_jax.__version__}, commit {trainer.source_commit()}.",
+        f"{adasac_jax.__version__}, commit {run_dir.source_commit()}.",
         "Training program, all seeds together (train.py's summary; s): " + "; ".join(
             f"{c}: {t['total_s']:.0f} in all, {t['training_s']:.0f} training"
             for c, t in timings.items() if "total_s" in t

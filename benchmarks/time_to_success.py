@@ -32,7 +32,7 @@ import numpy as np
 from common import compile_cache, hardware, overrides, scene_overrides, train_args
 
 import envs
-from adasac_jax import layouts, trainer
+from adasac_jax import config, layouts, programs, trainer
 from adasac_jax.algorithms import preset_values
 from adasac_jax.evaluation import make_evaluator
 
@@ -43,8 +43,7 @@ class Reached(Exception):
 
 def ours(algo: str, seed: int, args) -> dict:
     jax.clear_caches()
-    trainer._compiled.cache_clear()
-    trainer._EXECUTABLES.clear()  # every run compiles (or reads the persistent cache) anew
+    programs.forget_compiled()  # every run compiles (or reads the persistent cache) anew
     start = time.perf_counter()
     cfg = trainer.resolve(train_args(algo, seed, args))
     algo_fns, init, prefill, iterate = trainer.compiled_program(cfg)
@@ -108,7 +107,7 @@ def check_settings(args) -> None:
     for which in args.brax:
         taken = brax_reference.fields_taken(which, preset_values(args.preset, which), env)
         for key in args.set:
-            if key not in taken and key not in trainer.SCENE_FIELDS:
+            if key not in taken and key not in config.SCENE_FIELDS:
                 raise SystemExit(f"--set {key}: Brax's {which.upper()} has no counterpart; "
                                  "run ours alone to vary it")  # fmt: skip
 

@@ -2,10 +2,10 @@
 
 from __future__ import annotations
 
-from adasac_jax import runtime
+from envs import startup
 
-runtime.avoid_cpu_hang()  # before JAX's CPU backend starts: batched MJX loops hang without it
-runtime.import_mjx_quietly()  # without its "Failed to import warp" lines
+startup.avoid_cpu_hang()  # before JAX's CPU backend starts: batched MJX loops hang without it
+startup.import_mjx_quietly()  # without its "Failed to import warp" lines
 
 from envs.config import (  # noqa: E402
     SIM2REAL,

@@ -35,3 +35,21 @@ def pytest_configure(config):
 def pytest_unconfigure(config):
     if _OWNER:
         shutil.rmtree(_CACHE, ignore_errors=True)
+
+
+def run_script(name: str, argv, monkeypatch) -> int:
+    """`python {name}.py ARGV`'s main() in this process, sharing the programs compiled here.
+    The session applied the command lines' JAX settings already (above), so the script's
+    own apply_defaults is a no-op; `monkeypatch` puts sys.argv back afterwards."""
+    import importlib.util
+    import pathlib
+    import sys
+
+    monkeypatch.setattr(runtime, "apply_defaults", lambda *a, **k: {})
+    path = pathlib.Path(__file__).resolve().parents[1] / f"{name}.py"
+    spec = importlib.util.spec_from_file_location(name, path)
+    module = importlib.util.module_from_spec(spec)
+    monkeypatch.setitem(sys.modules, name, module)  # dataclasses look their module up there
+    spec.loader.exec_module(module)
+    monkeypatch.setattr(sys, "argv", [f"{name}.py", *map(str, argv)])
+    return module.main()

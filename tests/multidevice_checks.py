@@ -14,11 +14,13 @@ import pytest
 import envs
 from adasac_jax import parallel
 from adasac_jax.algorithms import make_algorithm
+from adasac_jax.config import TrainArgs, scene_config
 from adasac_jax.dqn import DQNConfig, make_dqn
 from adasac_jax.ppo import PPOConfig, make_ppo
 from adasac_jax.probe_envs import DiscreteChain, Reach1D
+from adasac_jax.run_dir import load_policy_params, read_config
 from adasac_jax.sac import SACConfig, make_sac
-from adasac_jax.trainer import TrainArgs, load_policy_params, read_config, scene_config, train
+from adasac_jax.trainer import train
 
 if jax.device_count() < 4:
     pytest.skip("needs 4 devices: run through tests/test_parallel.py", allow_module_level=True)

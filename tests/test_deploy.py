@@ -16,6 +16,7 @@ import sys
 import jax
 import numpy as np
 import pytest
+from conftest import run_script
 
 import envs
 from adasac_jax import deploy, export, trainer
@@ -39,7 +40,7 @@ def random_run(run_dir: pathlib.Path, algo: str, activation: str, scene: str = "
     cfg = trainer.resolve(trainer.TrainArgs(algo=algo, preset="smoke", scene=scene,
                                             activation=activation, devices=1))  # fmt: skip
     run_dir.mkdir(parents=True)
-    (run_dir / "config.json").write_text(trainer.json_text(cfg, indent=2))
+    (run_dir / "config.json").write_text(run_dir.json_text(cfg, indent=2))
     env = envs.AutoReset(envs.NavEnv(trainer.scene_config(cfg)))
     learner = make_algorithm(algo, cfg, env)
     shapes = jax.eval_shape(learner.init, jax.random.PRNGKey(0)).policy_params
@@ -55,7 +56,7 @@ def random_run(run_dir: pathlib.Path, algo: str, activation: str, scene: str = "
                          var=rng.uniform(0.05, 2.0, size).astype(np.float32),
                          count=np.float32(100))  # fmt: skip
     params = shapes.replace(actor=actor, obs_stats=stats)
-    (run_dir / "policy.msgpack").write_bytes(trainer.policy_bytes(algo, params))
+    (run_dir / "policy.msgpack").write_bytes(run_dir.policy_bytes(algo, params))
     return run_dir
 
 
@@ -174,25 +175,11 @@ def test_a_controller_before_reset_and_a_missing_file_say_so(tmp_path):
         deploy.load(tmp_path / "junk.npz")
 
 
-def export_main(argv, monkeypatch):
-    """export.py's main() in this process."""
-    import importlib.util
-
-    from adasac_jax import runtime
-
-    monkeypatch.setattr(runtime, "apply_defaults", lambda *a, **k: {})
-    spec = importlib.util.spec_from_file_location("export_script", ROOT / "export.py")
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    monkeypatch.setattr(sys, "argv", ["export.py", *map(str, argv)])
-    return module.main()
-
-
 def test_export_command_writes_checks_and_refuses_bad_input(tmp_path, monkeypatch, capsys):
     policy = load_policy(random_run(tmp_path / "run", "improved_sac", "relu"))
     out = tmp_path / "pi.onnx"
     argv = [policy.run_dir, "--format", "onnx", "--out", out, "--check", "500"]
-    assert export_main(argv, monkeypatch) == 0
+    assert run_script("export", argv, monkeypatch) == 0
     line = capsys.readouterr().out.strip()
     assert line.startswith(f"{out}: improved_sac policy, onnx; max |difference| from the JAX")
     assert float(line.split("policy ")[-1].split()[0]) < 1e-5 and out.exists()
@@ -206,7 +193,7 @@ def test_export_command_writes_checks_and_refuses_bad_input(tmp_path, monkeypatc
         ((policy.run_dir, "--out", tmp_path / "no" / "pi.npz"), "does not exist"),
         ((empty,), "has no final policy"),
     ]:
-        assert export_main(argv, monkeypatch) == 2
+        assert run_script("export", argv, monkeypatch) == 2
         err = capsys.readouterr().err.strip()
         assert err.startswith("error: ") and message in err and len(err.splitlines()) == 1, err
 

@@ -31,8 +31,9 @@ if __name__ == "__main__":  # run as a script: train.py's JAX settings, before J
 import jax  # noqa: E402
 
 from adasac_jax.algorithms import ALGORITHMS  # noqa: E402
+from adasac_jax.config import TrainArgs  # noqa: E402
 from adasac_jax.metrics import read_metrics  # noqa: E402
-from adasac_jax.trainer import TrainArgs, train  # noqa: E402
+from adasac_jax.trainer import train  # noqa: E402
 
 DIGESTS = pathlib.Path(__file__).with_name("digests.json")
 RUN = dict(

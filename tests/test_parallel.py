@@ -10,7 +10,7 @@ import pytest
 
 from adasac_jax import parallel
 from adasac_jax.algorithms import check_devices, preset_values
-from adasac_jax.trainer import TrainArgs, resolve
+from adasac_jax.config import TrainArgs, resolve
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 

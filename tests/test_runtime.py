@@ -95,3 +95,11 @@ def test_importing_the_project_prints_nothing_about_warp():
     assert ours.returncode == 0, ours.stderr[-2000:]
     assert ours.stdout == "", ours.stdout
     assert "mujoco.mjx printed on import: Failed to import warp" in ours.stderr
+
+
+def test_the_env_package_stands_alone():
+    """envs imports nothing of adasac_jax (its start-up settings are envs/startup.py)."""
+    code = "import sys, envs; print([m for m in sys.modules if m.startswith('adasac_jax')])"
+    result = _run_python(code)
+    assert result.returncode == 0, result.stderr
+    assert result.stdout.strip() == "[]"

@@ -125,7 +125,7 @@ def test_fixed_average_weights_are_the_time_average_of_the_logged_ones(tmp_path)
 
 
 def test_a_loss_growing_a_millionfold_warns_once_naming_it():
-    from adasac_jax.trainer import LossWatch
+    from adasac_jax.loop import LossWatch
 
     watch = LossWatch()
     assert watch.check(3, {"iteration": 1, "loss/critic": 2.0, "loss/actor": -1.0}) == []

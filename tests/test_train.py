@@ -19,19 +19,14 @@ import time
 
 import numpy as np
 import pytest
+from conftest import run_script
 
 import envs
-from adasac_jax.trainer import (
-    TrainArgs,
-    TrainingDiverged,
-    compile_ahead,
-    given_flags,
-    json_text,
-    read_config,
-    resolve,
-    train,
-    train_runs,
-)
+from adasac_jax.config import TrainArgs, given_flags, resolve
+from adasac_jax.loop import TrainingDiverged
+from adasac_jax.programs import compile_ahead
+from adasac_jax.run_dir import json_text, read_config
+from adasac_jax.trainer import train, train_runs
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 TINY = dict(scene="empty", preset="smoke", eval_episodes=8, progress=False)
@@ -99,7 +94,8 @@ def test_compile_ahead_forgets_a_failed_compile():
 def test_old_runs_keep_their_scene(tmp_path):
     """A run saved before a scene field existed resumes and evaluates in the scene it trained
     in: with the obstacle contacts (off by default from 0.4) and one lidar scan (0.5)."""
-    from adasac_jax.trainer import read_config, resolve, scene_config
+    from adasac_jax.config import resolve, scene_config
+    from adasac_jax.run_dir import read_config
 
     cfg = resolve(TrainArgs(algo="sac", **TINY))
     assert cfg["obstacle_contacts"] is False and not scene_config(cfg).obstacle_contacts
@@ -116,7 +112,8 @@ def test_old_runs_keep_their_scene(tmp_path):
 
 
 def test_sim2real_flags_set_the_scene_and_travel_through_config_json(tmp_path):
-    from adasac_jax.trainer import read_config, resolve, scene_config
+    from adasac_jax.config import resolve, scene_config
+    from adasac_jax.run_dir import read_config
 
     cfg = resolve(TrainArgs(algo="ppo", sim2real=True, scene_set=("lidar_dropout=0.2",), **TINY))
     assert cfg["scene_overrides"] == {**envs.SIM2REAL, "lidar_dropout": 0.2}
@@ -139,7 +136,7 @@ def test_sim2real_flags_set_the_scene_and_travel_through_config_json(tmp_path):
 def test_lidar_frames_come_from_the_preset_unless_set(algo, preset, flag, frames):
     """The SAC family's gpu preset appends the previous scan (0.12); every other preset keeps
     the paper's one; --lidar-frames overrides either, and a bad value names itself."""
-    from adasac_jax.trainer import resolve, scene_config
+    from adasac_jax.config import resolve, scene_config
 
     cfg = resolve(TrainArgs(algo=algo, preset=preset, lidar_frames=flag))
     assert cfg["lidar_frames"] == frames and scene_config(cfg).lidar_frames == frames
@@ -156,7 +153,8 @@ def test_discrete_grid_is_a_qlearning_field_saved_with_the_run(tmp_path):
 
     import envs
     from adasac_jax.algorithms import make_algorithm
-    from adasac_jax.trainer import read_config, resolve, scene_config
+    from adasac_jax.config import resolve, scene_config
+    from adasac_jax.run_dir import read_config
 
     linear, angular = (0.0, 0.25, 0.5, 0.75, 1.0), (-1.0, 0.0, 1.0)
     cfg = resolve(TrainArgs(algo="qlearning", discrete_linear=linear, discrete_angular=angular,
@@ -196,11 +194,19 @@ def test_each_algorithm_gets_its_reward_weighting_and_learning_rate(algo, weight
     sac_alr the loss-ratio learning rate alone (the MJX runs below train improved_sac and sac;
     the switches' own effects are tested in test_reward.py and test_sac_learning.py)."""
     from adasac_jax.algorithms import algorithm_config
-    from adasac_jax.trainer import resolve, scene_config
+    from adasac_jax.config import resolve, scene_config
 
     cfg = resolve(TrainArgs(algo=algo, **TINY))
     assert scene_config(cfg).reward.weighting == weighting
     assert getattr(algorithm_config(algo, cfg), "adaptive_lr", False) is adaptive_lr
+
+
+def test_train_refuses_several_runs_before_making_a_directory(tmp_path):
+    with pytest.raises(ValueError, match=r"train\(\) trains one run; use train_runs\(\)"):
+        train(TrainArgs(algo="sac", seeds=("0-1",), total_env_steps=64, out=str(tmp_path), **TINY))
+    with pytest.raises(ValueError, match=r"train\(\) resumes one run"):
+        train(TrainArgs(resume=(str(tmp_path / "a"), str(tmp_path / "b")), progress=False))
+    assert list(tmp_path.iterdir()) == []
 
 
 def test_short_run_logs_checkpoints_and_stays_finite(out):
@@ -297,7 +303,7 @@ def test_resume_refuses_a_setting_it_cannot_change_and_leaves_the_run(out, monke
         (["--learning-rate", "1e-3"], "--learning-rate does not apply to algorithm 'improved_sac'"),
         (["--sim2real"], "error: --sim2real cannot change on --resume"),
     ]:
-        assert run_train_py(["--resume", run, *argv, "--no-progress"], monkeypatch) == 2
+        assert run_script("train", ["--resume", run, *argv, "--no-progress"], monkeypatch) == 2
         errors.append(capsys.readouterr().err.strip())
         assert len(errors[-1].splitlines()) == 1 and message in errors[-1], errors[-1]
     assert "(a resume may change --total-episodes, --total-env-steps, --actor-lr" in errors[0]
@@ -310,20 +316,6 @@ def test_given_flags_reads_the_command_line_forms():
     assert given_flags(args, argv) == {"resume", "actor_lr", "progress", "eval_episodes"}
     changed = TrainArgs(resume=("runs/a",), critic_lr=1e-3)
     assert given_flags(changed) == {"resume", "critic_lr"}
-
-
-def run_train_py(argv, monkeypatch):
-    """train.py's main() in this process (it shares the programs compiled here)."""
-    import importlib.util
-
-    from adasac_jax import runtime
-
-    monkeypatch.setattr(runtime, "apply_defaults", lambda *a, **k: {})
-    spec = importlib.util.spec_from_file_location("train_script", ROOT / "train.py")
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    monkeypatch.setattr(sys, "argv", ["train.py", *map(str, argv)])
-    return module.main()
 
 
 def full_disk(*args, **kwargs):
@@ -342,14 +334,14 @@ def test_a_full_disk_at_a_checkpoint_is_one_line_and_the_run_resumes(out, monkey
     argv = ["--algo", "improved_sac", "--scene", "empty", "--preset", "smoke", "--eval-episodes",
             "8", "--no-progress", "--total-env-steps", "640", "--checkpoint-every", "3",
             "--out", out, "--name", "disk_full_checkpoint"]  # fmt: skip
-    assert run_train_py(argv, monkeypatch) == 2
+    assert run_script("train", argv, monkeypatch) == 2
     err = capsys.readouterr().err.strip().splitlines()[-1]
     run = out / "disk_full_checkpoint"
     assert err.startswith(f"error: cannot write checkpoint 6 in {run / 'checkpoints'}")
     assert "(No space left on device); the checkpoints before it are kept" in err
     assert sorted(p.name for p in (run / "checkpoints").iterdir() if p.name.isdigit()) == ["3"]
     monkeypatch.setattr(ocp.CheckpointManager, "save", save)  # space freed
-    assert run_train_py(["--resume", run, "--no-progress"], monkeypatch) == 0
+    assert run_script("train", ["--resume", run, "--no-progress"], monkeypatch) == 0
     assert "resuming" in capsys.readouterr().err and (run / "final.json").exists()
 
 
@@ -363,14 +355,14 @@ def test_a_full_disk_at_the_policy_is_one_line_and_a_resume_writes_it(out, monke
     argv = ["--algo", "improved_sac", "--scene", "empty", "--preset", "smoke", "--eval-episodes",
             "8", "--no-progress", "--total-env-steps", "400", "--checkpoint-every", "3",
             "--out", out, "--name", "disk_full_policy"]  # fmt: skip
-    assert run_train_py(argv, monkeypatch) == 2
+    assert run_script("train", argv, monkeypatch) == 2
     run = out / "disk_full_policy"
     err = capsys.readouterr().err.strip().splitlines()[-1]
     assert err == (f"error: cannot write {run / 'policy.msgpack'} (No space left on device); "
                    "the files written before it are kept")  # fmt: skip
     assert not (run / "policy.msgpack.tmp").exists() and not (run / "final.json").exists()
     monkeypatch.setattr(pathlib.Path, "write_bytes", write_bytes)
-    assert run_train_py(["--resume", run, "--no-progress"], monkeypatch) == 0
+    assert run_script("train", ["--resume", run, "--no-progress"], monkeypatch) == 0
     assert (run / "policy.msgpack").exists() and (run / "final.json").exists()
 
 
@@ -696,7 +688,9 @@ def policy_leaves(run_dir):
 
 
 def four_seeds(out, name, budgets, checkpoint_every=20):
-    from adasac_jax.trainer import create_runs, resolve, train_group
+    from adasac_jax.config import resolve
+    from adasac_jax.loop import train_group
+    from adasac_jax.run_dir import create_runs
 
     base = resolve(TrainArgs(algo="improved_sac", checkpoint_every=checkpoint_every, **TINY))
     cfgs = [{**base, "seed": s, "total_env_steps": b} for s, b in enumerate(budgets)]
@@ -741,7 +735,8 @@ def test_multi_seed_resume_equals_the_uninterrupted_program(out):
     uninterrupted (the test above's) gives the same bytes."""
     import shutil
 
-    from adasac_jax.trainer import open_resume, train_group
+    from adasac_jax.loop import train_group
+    from adasac_jax.trainer import open_resume
 
     if not (out / "four_s0" / "final.json").exists():
         four_seeds(out, "four", SEED_BUDGETS)
@@ -761,10 +756,10 @@ def test_multi_seed_resume_equals_the_uninterrupted_program(out):
 
 
 def test_training_and_validation_never_draw_test_layouts(out, monkeypatch):
-    from adasac_jax import layouts, trainer
+    from adasac_jax import layouts, loop
 
     drawn = []
-    real_keys, real_tests = layouts.episode_keys, trainer.final_tests
+    real_keys, real_tests = layouts.episode_keys, loop.final_tests
 
     def spy_keys(split, episodes):
         drawn.append(split)
@@ -774,8 +769,8 @@ def test_training_and_validation_never_draw_test_layouts(out, monkeypatch):
         drawn.append("final tests")
         return real_tests(*args, **kwargs)
 
-    monkeypatch.setattr(trainer.layouts, "episode_keys", spy_keys)
-    monkeypatch.setattr(trainer, "final_tests", spy_tests)
+    monkeypatch.setattr(layouts, "episode_keys", spy_keys)
+    monkeypatch.setattr(loop, "final_tests", spy_tests)
     summary = train(TrainArgs(algo="improved_sac", total_env_steps=640, eval_every=2,
                               validation_episodes=8, validation_last=2, out=str(out),
                               name="validated", **TINY))  # fmt: skip

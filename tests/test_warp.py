@@ -77,7 +77,9 @@ def test_warp_rollout_follows_the_jax_back_end(both):
 @needs_warp
 def test_a_training_run_on_warp_is_finite_and_writes_its_policy(tmp_path):
     """train.py's programs (init, prefill, iterations, the evaluator) on warp data."""
-    from adasac_jax.trainer import TrainArgs, read_config, train
+    from adasac_jax.config import TrainArgs
+    from adasac_jax.run_dir import read_config
+    from adasac_jax.trainer import train
 
     summary = train(TrainArgs(algo="improved_sac", scene="empty", preset="smoke",
                               physics_impl="warp", eval_episodes=8, progress=False,

@@ -11,26 +11,13 @@ import importlib.util
 import json
 import pathlib
 import shutil
-import sys
 
 import pytest
+from conftest import run_script
 
 import adasac_jax
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
-
-
-def load_script(name):
-    spec = importlib.util.spec_from_file_location(name, ROOT / f"{name}.py")
-    module = importlib.util.module_from_spec(spec)
-    sys.modules[name] = module  # dataclasses look their module up there
-    spec.loader.exec_module(module)
-    return module
-
-
-def run_script(name, argv, monkeypatch):
-    monkeypatch.setattr(sys, "argv", [f"{name}.py", *map(str, argv)])
-    return load_script(name).main()
 
 
 @pytest.fixture(scope="module")
