@@ -12,6 +12,7 @@ import envs
 from adasac_jax import layouts
 from adasac_jax.algorithms import (
     ALGORITHMS,
+    SAC_VARIANTS,
     TRAIN_FIELDS,
     check_devices,
     family,
@@ -130,6 +131,12 @@ class TrainArgs:
     discrete_angular: tuple[float, ...] | None = None
     """Q-learning: angular commands of its discrete action set, in [-1, 1]. Default: the
     scene's, -1, -0.5, 0, 0.5, 1 (15 actions with the linear default)."""
+    reward_weighting: Literal["fixed", "adaptive"] | None = None
+    """The reward's weighting (envs.RewardConfig.weighting): adaptive moves (w1, w2, w3) with
+    obstacle density and goal proximity (paper section 3.1), fixed keeps them. Works with
+    every algorithm; in the SAC family the name decides it (adaptive for improved_sac and
+    sac_ar), and a different value is refused with the name that has it. Default: the
+    name's for SAC, fixed for PPO and Q-learning."""
     reward_weights: tuple[float, float, float] | None = None
     """Fixed reward weights (w1, w2, w3) of the distance, obstacle and smoothness terms
     (envs.RewardConfig; default the scene's 0.5, 0.3, 0.2). Only with fixed weighting."""
@@ -213,6 +220,7 @@ def resolve(args: TrainArgs) -> dict:
         normalize_obs=args.normalize_obs,
         physics_impl=args.physics_impl,
         obstacle_contacts=args.obstacle_contacts,
+        reward_weighting=reward_weighting(args.algo, args.reward_weighting),
         reward_weights=None if args.reward_weights is None else tuple(args.reward_weights),
         scene_overrides={
             **(envs.SIM2REAL if args.sim2real else {}),
@@ -295,15 +303,32 @@ SCENE_FIELDS = ("physics_impl", "obstacle_contacts", "lidar_frames", *DISCRETE_F
 """The TrainArgs fields that are envs.SceneConfig fields."""
 
 
+def reward_weighting(algo: str, given: str | None = None) -> str:
+    """The reward weighting of a run of `algo` with --reward-weighting `given` (None: unset):
+    a SAC-family name decides it; PPO and Q-learning take `given`, fixed by default."""
+    named = "adaptive" if switches(algo).adaptive_reward else "fixed"
+    if given is None:
+        return named
+    if given not in ("fixed", "adaptive"):
+        raise ValueError(f"reward_weighting must be 'fixed' or 'adaptive', got {given!r}")
+    if family(algo) == "sac" and given != named:
+        wanted = (given == "adaptive", switches(algo).adaptive_lr)
+        other = next(name for name, pair in SAC_VARIANTS.items() if pair == wanted)
+        raise ValueError(f"{algo} trains with the {named} reward weighting; --algo {other} "
+                         f"is SAC with the {given} one")  # fmt: skip
+    return given
+
+
 def scene_config(cfg: dict, scene_name: str | None = None) -> envs.SceneConfig:
     """The run's scene (or, with `scene_name`, another scene with the run's settings)."""
     scene = envs.default_config(scene_name or cfg["scene"])
-    weighting = "adaptive" if switches(cfg["algo"]).adaptive_reward else "fixed"
+    weighting = reward_weighting(cfg["algo"], cfg.get("reward_weighting"))
     reward = dataclasses.replace(scene.reward, weighting=weighting)
     weights = cfg.get("reward_weights")
     if weights is not None:
         if weighting == "adaptive":
-            raise ValueError(f"--reward-weights sets fixed weights; {cfg['algo']} adapts them")
+            raise ValueError("--reward-weights sets fixed weights; the adaptive weighting "
+                             "moves them itself")  # fmt: skip
         if len(weights) != 3:
             raise ValueError(f"reward_weights must be three numbers w1 w2 w3, got {weights!r}")
         reward = dataclasses.replace(reward, w1=weights[0], w2=weights[1], w3=weights[2])

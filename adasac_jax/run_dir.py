@@ -16,7 +16,7 @@ import numpy as np
 from adasac_jax import parallel
 from adasac_jax.algorithms import PRESETS, family, preset_values
 from adasac_jax.checkpoint import Checkpointer, CheckpointError, WriteError, describe
-from adasac_jax.config import DISCRETE_FIELDS
+from adasac_jax.config import DISCRETE_FIELDS, reward_weighting
 
 
 def strict(value):
@@ -82,7 +82,8 @@ RUN_SETTINGS = dict(seed=0, normalize_obs=True, obstacle_contacts=False, eval_ep
                     robustness_scenes=(), stochastic_eval=False, checkpoint_every=1,
                     checkpoint_buffer=True, keep_checkpoints=1, devices=1,
                     discrete_linear=(0.0,), discrete_angular=(0.0,),
-                    reward_weights=None, scene_overrides={})  # fmt: skip
+                    reward_weighting="fixed", reward_weights=None,
+                    scene_overrides={})  # fmt: skip
 """Every saved setting beside the preset's, with an example of its type (None: any)."""
 
 
@@ -123,6 +124,7 @@ def migrate_config(cfg: dict) -> dict:
     cfg.setdefault("discrete_angular", (-1.0, -0.5, 0.0, 0.5, 1.0))
     for key in DISCRETE_FIELDS:
         cfg[key] = tuple(cfg[key])
+    cfg.setdefault("reward_weighting", reward_weighting(cfg["algo"]))
     cfg.setdefault("reward_weights", None)
     if cfg["reward_weights"] is not None:
         cfg["reward_weights"] = tuple(cfg["reward_weights"])

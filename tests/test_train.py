@@ -22,7 +22,7 @@ import pytest
 from conftest import run_script
 
 import envs
-from adasac_jax.config import TrainArgs, given_flags, resolve
+from adasac_jax.config import TrainArgs, given_flags, resolve, scene_config
 from adasac_jax.loop import TrainingDiverged
 from adasac_jax.programs import compile_ahead
 from adasac_jax.run_dir import json_text, read_config
@@ -109,6 +109,11 @@ def test_old_runs_keep_their_scene(tmp_path):
     stacked = resolve(TrainArgs(algo="sac", lidar_frames=2, **TINY))
     assert scene_config(stacked).lidar_frames == 2
     assert read_config(tmp_path)["scene_overrides"] == {}  # no sim-to-real settings
+    adaptive = resolve(TrainArgs(algo="sac_ar", **TINY))
+    (tmp_path / "config.json").write_text(
+        json.dumps({k: v for k, v in adaptive.items() if k != "reward_weighting"})
+    )
+    assert read_config(tmp_path)["reward_weighting"] == "adaptive"  # the name's weighting
 
 
 def test_sim2real_flags_set_the_scene_and_travel_through_config_json(tmp_path):
@@ -199,6 +204,37 @@ def test_each_algorithm_gets_its_reward_weighting_and_learning_rate(algo, weight
     cfg = resolve(TrainArgs(algo=algo, **TINY))
     assert scene_config(cfg).reward.weighting == weighting
     assert getattr(algorithm_config(algo, cfg), "adaptive_lr", False) is adaptive_lr
+
+
+def test_the_reward_weighting_is_a_setting_the_sac_names_decide():
+    assert resolve(TrainArgs(algo="ppo", **TINY))["reward_weighting"] == "fixed"
+    assert resolve(TrainArgs(algo="sac_ar", **TINY))["reward_weighting"] == "adaptive"
+    cfg = resolve(TrainArgs(algo="qlearning", reward_weighting="adaptive", **TINY))
+    assert scene_config(cfg).reward.weighting == "adaptive"
+    with pytest.raises(ValueError, match="sac trains with the fixed reward weighting; --algo "
+                                         "sac_ar is SAC with the adaptive one"):  # fmt: skip
+        resolve(TrainArgs(algo="sac", reward_weighting="adaptive", **TINY))
+    with pytest.raises(ValueError, match="--algo sac_alr is SAC with the fixed one"):
+        resolve(TrainArgs(algo="improved_sac", reward_weighting="fixed", **TINY))
+    with pytest.raises(ValueError, match="sets fixed weights; the adaptive weighting"):
+        resolve(TrainArgs(algo="ppo", reward_weighting="adaptive", reward_weights=(1, 0, 0),
+                          **TINY))  # fmt: skip
+
+
+@pytest.mark.parametrize("algo", ["ppo", "qlearning"])
+def test_ppo_and_qlearning_train_with_the_adaptive_reward(tmp_path, algo):
+    """The weights move with goal proximity (empty scene: no obstacles) under either."""
+    args = TrainArgs(algo=algo, reward_weighting="adaptive", total_env_steps=1200,
+                     out=str(tmp_path), **TINY)  # fmt: skip
+    summary = train(args)
+    run = tmp_path / f"{algo}_empty_s0"
+    assert read_config(run)["reward_weighting"] == "adaptive"
+    log = rows(run)
+    w1 = [r["weight/w1"] for r in log]
+    assert len(log) >= 2 and all(np.isfinite(w1)) and max(w1) > min(w1)
+    assert (
+        all(np.isfinite(r["env_steps"]) for r in log) and summary["eval"]["episodes"]["value"] == 8
+    )
 
 
 def test_train_refuses_several_runs_before_making_a_directory(tmp_path):
