@@ -621,21 +621,30 @@ def run_cli(*argv, cwd):
         (["--lr-mode", "fancy"], "lr_mode must be one of paper, compounding, got 'fancy'"),
         (["--preset", "cpu", "--lr-window", "3"], "lr_window must be 0 or a positive multiple"),
         (["--algo", "sac", "--reward-weights", "0.5", "0.5", "0.5"], "fixed weights must be"),
-        (["--reward-weights", "0.4", "0.2", "0.4"], "improved_sac adapts them"),
+        (["--reward-weights", "0.4", "0.2", "0.4"], "the adaptive weighting moves them itself"),
+        (["--algo", "sac", "--reward-weighting", "adaptive"], "--algo sac_ar is SAC with the"),
         (["--eval-every", "-1"], "eval_every must be 0 (off) or positive, got -1"),
         (["--robustness-scenes", "moon"], "unknown scene 'moon'"),
         (["--resume-from", "3"], "--resume-from needs --resume RUN_DIR"),
     ],
 )
-def test_bad_input_one_line_error(tmp_path, argv, message):
-    result = run_cli(*argv, "--out", str(tmp_path), cwd=tmp_path)
-    assert result.returncode == 2
-    assert message in result.stderr
-    assert "Traceback" not in result.stderr
+def test_bad_input_one_line_error(tmp_path, argv, message, monkeypatch, capsys):
+    """train.py's main() in this process (the command line itself: the next test)."""
+    monkeypatch.chdir(tmp_path)
+    assert run_script("train", [*argv, "--out", tmp_path, "--no-progress"], monkeypatch) == 2
+    err = capsys.readouterr().err
+    assert message in err and err.count("\n") == 1  # one line
     assert list(tmp_path.iterdir()) == []  # nothing written
 
 
-def test_existing_run_and_corrupt_checkpoint_untouched(out, tmp_path):
+def test_existing_run_and_corrupt_checkpoint_untouched(out, tmp_path, monkeypatch, capsys):
+    """The first refusal through the command line, the rest through main() in this process
+    (sharing the short run's compiled program)."""
+
+    def main(*argv):
+        code = run_script("train", [*argv, "--no-progress"], monkeypatch)
+        return code, capsys.readouterr().err
+
     run = out / "improved_sac_empty_s0"  # finished by the short-run test above
     if not run.exists():
         pytest.skip("needs the short run of this module")
@@ -647,10 +656,8 @@ def test_existing_run_and_corrupt_checkpoint_untouched(out, tmp_path):
     broken = tmp_path / "broken"
     broken.mkdir()
     (broken / "config.json").write_text("{not json")
-    result = run_cli("--resume", str(broken), cwd=tmp_path)
-    assert (
-        result.returncode == 2 and "corrupt" in result.stderr and "Traceback" not in result.stderr
-    )
+    code, err = main("--resume", str(broken))
+    assert code == 2 and "corrupt" in err and "Traceback" not in err
     assert (broken / "config.json").read_text() == "{not json"
 
     import shutil
@@ -666,9 +673,9 @@ def test_existing_run_and_corrupt_checkpoint_untouched(out, tmp_path):
     shutil.copytree(run, damaged)
     for step in steps:
         damage(damaged, step)
-    result = run_cli("--resume", str(damaged), cwd=tmp_path)
-    assert result.returncode == 2 and "corrupt" in result.stderr, result.stderr[-1500:]
-    assert "Traceback" not in result.stderr
+    code, err = main("--resume", str(damaged))
+    assert code == 2 and "corrupt" in err, err[-1500:]
+    assert "Traceback" not in err
     assert sorted(p.name for p in (damaged / "checkpoints").iterdir() if "_" not in p.name) == [
         "2",
         "4",
@@ -677,19 +684,19 @@ def test_existing_run_and_corrupt_checkpoint_untouched(out, tmp_path):
     newest = tmp_path / "newest"  # the latest corrupt: named, moved aside, the older one used
     shutil.copytree(run, newest)
     damage(newest, 4)
-    result = run_cli("--resume", str(newest), cwd=tmp_path)
-    assert result.returncode == 0, result.stderr[-1500:]
-    assert "resuming from checkpoint 2, the newest intact one" in result.stderr
+    code, err = main("--resume", str(newest))
+    assert code == 0, err[-1500:]
+    assert "resuming from checkpoint 2, the newest intact one" in err
     assert (newest / "checkpoints" / "corrupt_4").is_dir()
     assert [r["iteration"] for r in rows(newest)] == [1, 2, 3, 4]
 
     back = tmp_path / "back"  # --resume-from an older checkpoint: later ones moved aside
     shutil.copytree(run, back)
-    result = run_cli("--resume", str(back), "--resume-from", "2", cwd=tmp_path)
-    assert result.returncode == 0, result.stderr[-1500:]
-    assert "resuming" in result.stderr and (back / "checkpoints" / "abandoned_4").is_dir()
-    result = run_cli("--resume", str(back), "--resume-from", "7", cwd=tmp_path)
-    assert result.returncode == 2 and "no checkpoint 7 in" in result.stderr
+    code, err = main("--resume", str(back), "--resume-from", "2")
+    assert code == 0, err[-1500:]
+    assert "resuming" in err and (back / "checkpoints" / "abandoned_4").is_dir()
+    code, err = main("--resume", str(back), "--resume-from", "7")
+    assert code == 2 and "no checkpoint 7 in" in err
 
 
 # Seeds as a batch axis through train.py's loop (tests/test_seeds.py checks every algorithm on
