@@ -17,9 +17,11 @@ import jax
 import jax.numpy as jnp
 
 import envs
-from adasac_jax import config, trainer
+from adasac_jax import trainer
 from adasac_jax.algorithms import make_algorithm
 from adasac_jax.checkpoint import CheckpointError
+from adasac_jax.config import validate
+from adasac_jax.run_dir import load_policy_params
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -70,10 +72,10 @@ def load_policy(
     if not run_dir.is_dir():
         raise CheckpointError(f"no run directory at {run_dir}")
     cfg = trainer.read_config(run_dir)
-    config.validate(cfg)
+    validate(cfg)
     env = envs.NavEnv(trainer.scene_config(cfg), batch_size=cfg["num_envs"])
     algo = make_algorithm(cfg["algo"], cfg, envs.AutoReset(env))
-    params = run_dir.load_policy_params(run_dir, cfg, algo, checkpoint)
+    params = load_policy_params(run_dir, cfg, algo, checkpoint)
     return Policy(run_dir, cfg["algo"], cfg, params, deterministic, algo.policy)
 
 

@@ -23,6 +23,7 @@ from adasac_jax import deploy, export, trainer
 from adasac_jax.algorithms import make_algorithm
 from adasac_jax.api import load_policy
 from adasac_jax.normalizer import RunningStats
+from adasac_jax.run_dir import json_text, policy_bytes
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 CLOSED_LOOP_EPISODES = int(os.environ.get("ADASAC_CLOSED_LOOP_EPISODES", "12"))
@@ -40,7 +41,7 @@ def random_run(run_dir: pathlib.Path, algo: str, activation: str, scene: str = "
     cfg = trainer.resolve(trainer.TrainArgs(algo=algo, preset="smoke", scene=scene,
                                             activation=activation, devices=1))  # fmt: skip
     run_dir.mkdir(parents=True)
-    (run_dir / "config.json").write_text(run_dir.json_text(cfg, indent=2))
+    (run_dir / "config.json").write_text(json_text(cfg, indent=2))
     env = envs.AutoReset(envs.NavEnv(trainer.scene_config(cfg)))
     learner = make_algorithm(algo, cfg, env)
     shapes = jax.eval_shape(learner.init, jax.random.PRNGKey(0)).policy_params
@@ -56,7 +57,7 @@ def random_run(run_dir: pathlib.Path, algo: str, activation: str, scene: str = "
                          var=rng.uniform(0.05, 2.0, size).astype(np.float32),
                          count=np.float32(100))  # fmt: skip
     params = shapes.replace(actor=actor, obs_stats=stats)
-    (run_dir / "policy.msgpack").write_bytes(run_dir.policy_bytes(algo, params))
+    (run_dir / "policy.msgpack").write_bytes(policy_bytes(algo, params))
     return run_dir
 
 
