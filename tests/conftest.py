@@ -1,40 +1,23 @@
-"""The test session runs under train.py's JAX settings, with one persistent XLA compilation
-cache in a fresh temporary folder.
-
-Several tests start train.py or eval.py in a subprocess (a killed run and its resume, the
-4-device checks, the command lines), and pytest-xdist runs the test files in two worker
-processes (pyproject.toml's `-n 2 --dist loadfile`); each process would otherwise compile the
-same MJX programs again. The cache key holds the XLA flags and JAX's settings, so the session
-applies the defaults the command lines apply (`runtime.apply_defaults`, before JAX starts): a
-subprocess or the other worker then loads what a test compiled. The first process of the
-session makes the folder and removes it at the end; the workers and subprocesses it starts
-inherit it (ADASAC_TEST_XLA_CACHE). The folder is new for every session, so no result
-depends on an earlier run.
+"""The test session runs under train.py's JAX settings with JAX's persistent compilation
+cache off, for every worker and subprocess: with the cache shared by the two pytest-xdist
+workers, jaxlib 0.10.2 on the CPU at times died of a segmentation fault while writing an
+executable to it (compilation_cache.put_executable_and_time) or compiling beside it, which
+failed whole test files. The one test about the cache (a killed run's resume loads its
+compiled iteration) gives its two subprocesses a cache folder of their own.
 """
 
 import os
-import shutil
-import tempfile
 
 from adasac_jax import runtime
 
-_SHARED = "ADASAC_TEST_XLA_CACHE"
-_OWNER = not os.environ.get(_SHARED)
-_CACHE = os.environ.get(_SHARED) or tempfile.mkdtemp(prefix="adasac-xla-cache-")
-os.environ[_SHARED] = _CACHE
-os.environ["JAX_COMPILATION_CACHE_DIR"] = _CACHE  # inherited by the subprocesses
+os.environ["JAX_COMPILATION_CACHE_DIR"] = ""  # off; inherited by the subprocesses
 runtime.apply_defaults()  # what train.py and eval.py set, before JAX starts
 
 import jax  # noqa: E402
 
 
 def pytest_configure(config):
-    jax.config.update("jax_compilation_cache_dir", _CACHE)  # should a plugin have started JAX
-
-
-def pytest_unconfigure(config):
-    if _OWNER:
-        shutil.rmtree(_CACHE, ignore_errors=True)
+    jax.config.update("jax_compilation_cache_dir", None)  # should a plugin have started JAX
 
 
 def run_script(name: str, argv, monkeypatch) -> int:

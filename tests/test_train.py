@@ -535,7 +535,8 @@ def test_interrupt_checkpoints_and_says_how_to_continue(out, sig):
 def test_sigkill_during_training_resumes(out):
     run = out / "killed"
     cmd = train_command(out, "killed", "--checkpoint-every", "1")
-    env = {**os.environ, "JAX_PLATFORMS": "cpu"}
+    cache = str(out / "killed-xla-cache")  # the suite runs without one (conftest.py)
+    env = {**os.environ, "JAX_PLATFORMS": "cpu", "JAX_COMPILATION_CACHE_DIR": cache}
     proc = subprocess.Popen(cmd, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     deadline = time.time() + 600
     while time.time() < deadline:
@@ -551,9 +552,9 @@ def test_sigkill_during_training_resumes(out):
     killed_at = max(int(p.name) for p in (run / "checkpoints").glob("*") if p.name.isdigit())
     resume = [sys.executable, str(ROOT / "train.py"), "--resume", str(run),
               "--total-env-steps", str(160 + (killed_at + 2) * 80), "--no-progress"]  # fmt: skip
-    # the resume loads the killed run's compiled iteration from the persistent compile cache
-    # (the suite's, conftest.py): before 0.15.4 the restored state, committed to its device
-    # where a fresh one was not, lowered to another program and compiled it again
+    # the resume loads the killed run's compiled iteration from the persistent compile cache:
+    # the restored state is committed to its device as a fresh one is, so both lower to the
+    # same program
     logged = {**env, "JAX_LOG_COMPILES": "1"}
     result = subprocess.run(resume, env=logged, capture_output=True, text=True, timeout=600)
     assert result.returncode == 0, result.stderr[-2000:]
